@@ -25,6 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 _COMMAND_MODULES = (
     "groundstation.cli.catalogue",
     "groundstation.cli.sitl",
+    "groundstation.cli.rehearse",
     "groundstation.cli.telemetry",
     "groundstation.cli.service",
     "groundstation.cli.demo",
