@@ -28,6 +28,7 @@ _COMMAND_MODULES = (
     "groundstation.cli.rehearse",
     "groundstation.cli.telemetry",
     "groundstation.cli.service",
+    "groundstation.cli.vehicle",
     "groundstation.cli.demo",
 )
 
