@@ -28,11 +28,19 @@ class ReceivedMessage:
         Receive time, UTC nanoseconds since the Unix epoch (``time.time_ns()``).
     raw : bytes
         The frame exactly as it arrived on the wire.
+    vehicle_time_ns : int or None
+        The message's own timestamp (``time_boot_ms`` or ``time_usec``) in nanoseconds, or
+        ``None`` for messages without one. Optional; added by ``telemetry.link``.
+    duplicate : bool
+        True when the link has already delivered a frame with this sequence number from this
+        system/component within the last 256 frames (a duplicated packet). Optional.
     """
 
     msg: Any
     recv_time_ns: int
     raw: bytes
+    vehicle_time_ns: int | None = None
+    duplicate: bool = False
 
 
 class MessageLink(Protocol):
