@@ -1,0 +1,228 @@
+"""The approved manoeuvre catalogue (Table 5) and its approvals.
+
+The catalogue is a TOML file, by default ``manoeuvre_lib/catalogue.toml``::
+
+    [catalogue]
+    version = "..."
+
+    [[manoeuvre]]
+    id = "stab-13211-long-up"
+    surface = "stabiliser"
+    ...
+    [manoeuvre.approval]
+    approved_by = "..."
+    approved_at = "2026-12-13T04:30:00Z"
+    basis = "..."
+    content_hash = "sha256:..."
+
+An approval is valid only while its ``content_hash`` equals the hash of the definition it
+sits under, so any change to a definition voids its approval.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import os
+import re
+import tomllib
+from collections.abc import Iterator, Mapping
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from importlib import resources
+from typing import Any
+
+from ._errors import ManoeuvreDefinitionError, UnknownManoeuvreError
+from ._spec import ManoeuvreSpec
+
+__all__ = ["Approval", "CatalogueEntry", "Catalogue", "load_catalogue", "make_approval"]
+
+_HASH_RE = re.compile(r"^sha256:[0-9a-f]{64}$")
+_APPROVAL_FIELDS = ("approved_by", "approved_at", "basis", "content_hash")
+
+
+@dataclass(frozen=True)
+class Approval:
+    """Who approved a definition, when (ISO 8601 UTC), on what basis, and its hash then."""
+
+    approved_by: str
+    approved_at: str
+    basis: str
+    content_hash: str
+
+    def to_dict(self) -> dict[str, str]:
+        """JSON-able dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], *, where: str = "") -> Approval:
+        """Build an approval; every field must be a non-empty string, the time UTC ISO 8601."""
+        unknown = sorted(set(d) - set(_APPROVAL_FIELDS))
+        if unknown:
+            raise ManoeuvreDefinitionError(f"{where}approval has unknown field {unknown[0]!r}", field=unknown[0])
+        for name in _APPROVAL_FIELDS:
+            if not isinstance(d.get(name), str) or not d[name].strip():
+                raise ManoeuvreDefinitionError(
+                    f"{where}approval.{name} = {d.get(name)!r} must be a non-empty string", field=name
+                )
+        if not _HASH_RE.match(d["content_hash"]):
+            raise ManoeuvreDefinitionError(
+                f"{where}approval.content_hash = {d['content_hash']!r} is not 'sha256:<64 hex>'",
+                field="content_hash",
+            )
+        try:
+            when = datetime.fromisoformat(d["approved_at"].replace("Z", "+00:00"))
+        except ValueError as exc:
+            raise ManoeuvreDefinitionError(
+                f"{where}approval.approved_at = {d['approved_at']!r} is not ISO 8601", field="approved_at"
+            ) from exc
+        if when.utcoffset() is None or when.utcoffset().total_seconds() != 0:  # type: ignore[union-attr]
+            raise ManoeuvreDefinitionError(
+                f"{where}approval.approved_at = {d['approved_at']!r} must be UTC (end in 'Z')",
+                field="approved_at",
+            )
+        return cls(**{name: d[name] for name in _APPROVAL_FIELDS})
+
+
+def make_approval(
+    spec: ManoeuvreSpec, *, approved_by: str, basis: str, approved_at: str | None = None
+) -> Approval:
+    """Approve the current definition of ``spec`` (time defaults to now, UTC, seconds)."""
+    when = approved_at or datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return Approval(approved_by=approved_by, approved_at=when, basis=basis, content_hash=spec.content_hash)
+
+
+@dataclass(frozen=True)
+class CatalogueEntry:
+    """One catalogue row: definition and (possibly missing or void) approval."""
+
+    spec: ManoeuvreSpec
+    approval: Approval | None
+
+    @property
+    def is_approved(self) -> bool:
+        """True when an approval exists and was given for exactly this definition."""
+        return self.approval is not None and self.approval.content_hash == self.spec.content_hash
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict: spec, approval (or None), content_hash, approved."""
+        return {
+            "spec": self.spec.to_dict(),
+            "approval": self.approval.to_dict() if self.approval else None,
+            "content_hash": self.spec.content_hash,
+            "approved": self.is_approved,
+        }
+
+
+class Catalogue(Mapping[str, CatalogueEntry]):
+    """Read-only mapping id → :class:`CatalogueEntry`, in the order of Table 5.
+
+    Attributes
+    ----------
+    version : str
+        Catalogue version from the file.
+    content_hash : str
+        ``sha256:...`` over the version, every definition and every approval, in order.
+    """
+
+    def __init__(self, entries: list[CatalogueEntry], *, version: str) -> None:
+        self._entries: dict[str, CatalogueEntry] = {}
+        for entry in entries:
+            if entry.spec.id in self._entries:
+                raise ManoeuvreDefinitionError(f"id = {entry.spec.id!r} appears twice in the catalogue", field="id")
+            self._entries[entry.spec.id] = entry
+        self.version = version
+        canonical = json.dumps(
+            {"version": version, "entries": [e.to_dict() for e in entries]},
+            sort_keys=True, separators=(",", ":"),
+        )
+        self.content_hash = "sha256:" + hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+    def __getitem__(self, manoeuvre_id: str) -> CatalogueEntry:
+        return self.get_entry(manoeuvre_id)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __repr__(self) -> str:
+        return f"Catalogue(version={self.version!r}, entries={len(self)})"
+
+    def get_entry(self, manoeuvre_id: str) -> CatalogueEntry:
+        """The entry with ``manoeuvre_id``.
+
+        Raises
+        ------
+        UnknownManoeuvreError
+            Listing the closest known ids.
+        """
+        try:
+            return self._entries[manoeuvre_id]
+        except (KeyError, TypeError):
+            pass
+        ids = list(self._entries)
+        close = difflib.get_close_matches(str(manoeuvre_id), ids, n=3, cutoff=0.5)
+        if not close:
+            stem = str(manoeuvre_id).split("-")[0]
+            close = [i for i in ids if i.startswith(stem)][:3]
+        hint = f"; closest: {', '.join(close)}" if close else f"; known ids start with {', '.join(sorted({i.split('-')[0] for i in ids}))}"
+        raise UnknownManoeuvreError(
+            f"unknown manoeuvre id {manoeuvre_id!r} (catalogue {self.version} has {len(ids)} ids){hint}",
+            manoeuvre_id=str(manoeuvre_id),
+        )
+
+    def approved(self) -> list[CatalogueEntry]:
+        """Entries whose approval matches their definition, in catalogue order."""
+        return [e for e in self._entries.values() if e.is_approved]
+
+
+def _parse(data: bytes, source: str) -> Catalogue:
+    try:
+        document = tomllib.loads(data.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ManoeuvreDefinitionError(f"catalogue {source} is not valid TOML: {exc}", field="catalogue") from exc
+    header = document.get("catalogue", {})
+    version = header.get("version") if isinstance(header, dict) else None
+    if not isinstance(version, str) or not version:
+        raise ManoeuvreDefinitionError(f"catalogue {source}: [catalogue] version is missing", field="version")
+    rows = document.get("manoeuvre")
+    if not isinstance(rows, list) or not rows:
+        raise ManoeuvreDefinitionError(f"catalogue {source} has no [[manoeuvre]] entries", field="manoeuvre")
+    entries = []
+    for index, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise ManoeuvreDefinitionError(f"catalogue {source}: manoeuvre {index} is not a table", field="manoeuvre")
+        fields = dict(row)
+        approval_data = fields.pop("approval", None)
+        try:
+            spec = ManoeuvreSpec.from_dict(fields)
+        except ManoeuvreDefinitionError as exc:
+            raise ManoeuvreDefinitionError(f"catalogue {source}, manoeuvre {index}: {exc}", field=exc.field) from exc
+        approval = None
+        if approval_data is not None:
+            if not isinstance(approval_data, dict):
+                raise ManoeuvreDefinitionError(f"{spec.id}: approval must be a table", field="approval")
+            approval = Approval.from_dict(approval_data, where=f"{spec.id}: ")
+        entries.append(CatalogueEntry(spec, approval))
+    return Catalogue(entries, version=version)
+
+
+def load_catalogue(path: str | os.PathLike[str] | None = None) -> Catalogue:
+    """Load a catalogue file (default: the packaged ``manoeuvre_lib/catalogue.toml``).
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``path`` does not exist.
+    ManoeuvreDefinitionError
+        For invalid TOML, a bad definition or approval, or duplicate ids (names the entry).
+    """
+    if path is None:
+        data = resources.files("manoeuvre_lib").joinpath("catalogue.toml").read_bytes()
+        return _parse(data, "manoeuvre_lib/catalogue.toml")
+    with open(path, "rb") as handle:
+        data = handle.read()
+    return _parse(data, os.fspath(path))

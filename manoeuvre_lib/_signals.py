@@ -1,0 +1,529 @@
+"""Signal primitives: pure numpy functions, degrees and seconds in, degrees out.
+
+Every function takes the sample times ``t_s`` (shape ``(n_samples,)``, seconds) and returns
+the deflection about trim at those instants (point samples, degrees). The sign argument
+``first_sign`` is +1 for a first positive deflection ("first down" / "first left" in the
+LN 9300 convention) and -1 for the mirror image.
+
+Two rate limiters keep the net area and the centre of the ideal input:
+
+* :func:`centred_ramp_limit` for multisteps: every jump of the ideal becomes a ramp at the
+  rate limit *centred on the ideal switching time*, so the area lost before the switch is
+  gained after it and ``∫u dt`` is unchanged.
+* :func:`rate_limited_oscillation` for sines and sweeps: wherever the local peak rate
+  ``A·ω`` would exceed the limit, the local amplitude is reduced to ``R/ω``. The oscillation
+  stays centred on trim with its phase and frequency unchanged (a slew-rate limiter would
+  instead produce a lagging triangle wave).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._errors import ManoeuvreDefinitionError
+
+__all__ = [
+    "FLIGHT_TEST_C1",
+    "FLIGHT_TEST_C2",
+    "SWEEP_LAWS",
+    "multistep_levels",
+    "multistep_deg",
+    "sine_deg",
+    "sweep_frequency_hz",
+    "sweep_phase_rad",
+    "sweep_end_s",
+    "sweep_deg",
+    "centred_ramp_limit",
+    "rate_limited_oscillation",
+    "clip_to_position_limit",
+    "check_position_limit",
+    "peak_rate_deg_s",
+]
+
+#: Exponent of the flight-test exponential sweep (Tischler; Klein & Morelli).
+FLIGHT_TEST_C1 = 4.0
+#: Gain of the flight-test exponential sweep: 1/(e^C1 - 1) = 0.018657, the literature's 0.0187,
+#: chosen exactly so that the sweep ends at ``f_end_hz`` (0.0187 would overshoot by 0.2 %).
+FLIGHT_TEST_C2 = 1.0 / math.expm1(FLIGHT_TEST_C1)
+SWEEP_LAWS = ("linear", "exponential", "flight-test")
+
+_FloatArray = NDArray[np.float64]
+
+
+def _times(t_s: ArrayLike) -> _FloatArray:
+    return np.asarray(t_s, dtype=np.float64)
+
+
+def multistep_levels(
+    pattern: str,
+    amplitude_deg: float,
+    *,
+    first_sign: int = 1,
+    step_factors: Sequence[float] | None = None,
+) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """Step lengths (in base durations) and step levels (deg) of a multistep pattern.
+
+    Parameters
+    ----------
+    pattern : str
+        Digit string, digit k is the length of step k in base durations Δt (``"13211"``,
+        ``"3211"``, ``"121"``, ``"11"`` for a doublet). Digits 1-9 only.
+    amplitude_deg : float
+        Nominal amplitude A, degrees.
+    first_sign : {+1, -1}
+        Sign of the first step.
+    step_factors : sequence of float, optional
+        Signed amplitude factors per step (the paper's modified 3211: 0.8, -1.2, 1.1, -1.1).
+        Must alternate in sign starting positive. Default: +1, -1, +1, ...
+
+    Returns
+    -------
+    lengths, levels : tuple of int, tuple of float
+        ``levels[k] = first_sign * amplitude_deg * factor_k``.
+
+    Examples
+    --------
+    >>> multistep_levels("121", 10.0)
+    ((1, 2, 1), (10.0, -10.0, 10.0))
+    """
+    if not pattern or not pattern.isascii() or not all(c in "123456789" for c in pattern):
+        bad = next((c for c in pattern if c not in "123456789"), "")
+        detail = f"character {bad!r} is not a step length" if bad else "it is empty"
+        raise ManoeuvreDefinitionError(
+            f"pattern = {pattern!r}: {detail}; allowed are the digits 1-9", field="pattern"
+        )
+    if first_sign not in (1, -1):
+        raise ManoeuvreDefinitionError(f"first_sign = {first_sign!r} must be +1 or -1", field="first_sign")
+    if step_factors is None:
+        factors = tuple(1.0 if k % 2 == 0 else -1.0 for k in range(len(pattern)))
+    else:
+        factors = tuple(float(f) for f in step_factors)
+        if len(factors) != len(pattern):
+            raise ManoeuvreDefinitionError(
+                f"step_factors has {len(factors)} entries but pattern {pattern!r} has "
+                f"{len(pattern)} steps",
+                field="step_factors",
+            )
+        for k, factor in enumerate(factors):
+            wanted = 1.0 if k % 2 == 0 else -1.0
+            if not math.isfinite(factor) or factor * wanted <= 0.0:
+                raise ManoeuvreDefinitionError(
+                    f"step_factors[{k}] = {factor!r} must be {'positive' if wanted > 0 else 'negative'}"
+                    " (signs alternate, the first step goes in the manoeuvre's direction)",
+                    field="step_factors",
+                )
+    lengths = tuple(int(c) for c in pattern)
+    levels = tuple(first_sign * amplitude_deg * f for f in factors)
+    return lengths, levels
+
+
+def multistep_deg(
+    t_s: ArrayLike,
+    pattern: str,
+    base_duration_s: float,
+    amplitude_deg: float,
+    *,
+    start_s: float = 0.0,
+    first_sign: int = 1,
+    step_factors: Sequence[float] | None = None,
+) -> _FloatArray:
+    """Ideal multistep input: step k lasts ``digit_k · Δt`` and has level ``±A·factor_k``.
+
+    The signal is right-continuous: at a switching time the new level holds; before
+    ``start_s`` and from ``start_s + sum(digits)·Δt`` on it is zero (trim).
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Sample times, s.
+    pattern, amplitude_deg, first_sign, step_factors
+        See :func:`multistep_levels`.
+    base_duration_s : float
+        Base duration Δt, s (> 0).
+    start_s : float
+        Time of the first switch, s.
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        Deflection about trim, deg.
+
+    Examples
+    --------
+    >>> multistep_deg([0.0, 1.0, 2.0, 3.0], "11", 1.0, 10.0).tolist()
+    [10.0, -10.0, 0.0, 0.0]
+    """
+    if not base_duration_s > 0.0:
+        raise ManoeuvreDefinitionError(
+            f"base_duration_s = {base_duration_s!r} must be > 0 s", field="base_duration_s"
+        )
+    t = _times(t_s)
+    lengths, levels = multistep_levels(
+        pattern, amplitude_deg, first_sign=first_sign, step_factors=step_factors
+    )
+    out = np.zeros_like(t)
+    edge_s = start_s
+    for length, level in zip(lengths, levels):
+        end_s = edge_s + length * base_duration_s
+        out[(t >= edge_s) & (t < end_s)] = level
+        edge_s = end_s
+    return out
+
+
+def sine_deg(
+    t_s: ArrayLike,
+    frequency_hz: float,
+    amplitude_deg: float,
+    cycles: int,
+    *,
+    start_s: float = 0.0,
+    first_sign: int = 1,
+) -> _FloatArray:
+    """Ideal sine input of a whole number of cycles, starting and ending at trim.
+
+    ``u(t) = first_sign · A · sin(2π f (t - start_s))`` for ``0 <= t - start_s < cycles/f``,
+    zero elsewhere. Whole cycles give zero net area.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Sample times, s.
+    frequency_hz : float
+        Frequency f, Hz (> 0).
+    amplitude_deg : float
+        Amplitude A, deg.
+    cycles : int
+        Number of whole cycles (>= 1).
+    start_s : float
+        Start of the input, s.
+    first_sign : {+1, -1}
+        Sign of the first half-cycle.
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        Deflection about trim, deg.
+
+    Examples
+    --------
+    >>> [round(x, 6) for x in sine_deg([0.0, 0.25, 0.5, 0.75, 1.0], 1.0, 4.5, 1)]
+    [0.0, 4.5, 0.0, -4.5, 0.0]
+    """
+    t = _times(t_s) - start_s
+    duration_s = cycles / frequency_hz
+    inside = (t >= 0.0) & (t < duration_s)
+    return np.where(inside, first_sign * amplitude_deg * np.sin(2.0 * np.pi * frequency_hz * t), 0.0)
+
+
+def _check_sweep(f_start_hz: float, f_end_hz: float, duration_s: float, law: str) -> None:
+    if law not in SWEEP_LAWS:
+        raise ManoeuvreDefinitionError(
+            f"sweep_law = {law!r} is not one of {', '.join(SWEEP_LAWS)}", field="sweep_law"
+        )
+    if not f_start_hz > 0.0:
+        raise ManoeuvreDefinitionError(f"f_start_hz = {f_start_hz!r} must be > 0 Hz", field="f_start_hz")
+    if not f_end_hz > f_start_hz:
+        raise ManoeuvreDefinitionError(
+            f"f_end_hz = {f_end_hz!r} must be greater than f_start_hz = {f_start_hz!r} Hz",
+            field="f_end_hz",
+        )
+    if not duration_s > 0.0:
+        raise ManoeuvreDefinitionError(
+            f"sweep_duration_s = {duration_s!r} must be > 0 s", field="sweep_duration_s"
+        )
+
+
+def sweep_frequency_hz(
+    t_s: ArrayLike, f_start_hz: float, f_end_hz: float, duration_s: float, *, law: str = "flight-test"
+) -> _FloatArray:
+    """Instantaneous frequency of a sweep, Hz; constant ``f_end_hz`` after ``duration_s``.
+
+    With ``τ = t/T`` (T = ``duration_s``), ``f0 = f_start_hz``, ``f1 = f_end_hz``:
+
+    * ``linear``:       ``f(t) = f0 + (f1 - f0) τ``
+    * ``exponential``:  ``f(t) = f0 (f1/f0)^τ``
+    * ``flight-test``:  ``f(t) = f0 + K(t) (f1 - f0)``, ``K(t) = C2 (exp(C1 τ) - 1)``,
+      ``C1 = 4``, ``C2 = 1/(e^4 - 1) ≈ 0.0187`` (Tischler's exponential flight-test sweep).
+
+    Examples
+    --------
+    >>> [round(float(f), 6) for f in sweep_frequency_hz([0.0, 60.0], 0.2, 10.0, 60.0)]
+    [0.2, 10.0]
+    """
+    _check_sweep(f_start_hz, f_end_hz, duration_s, law)
+    tau = np.clip(_times(t_s) / duration_s, 0.0, 1.0)
+    if law == "linear":
+        return f_start_hz + (f_end_hz - f_start_hz) * tau
+    if law == "exponential":
+        return f_start_hz * (f_end_hz / f_start_hz) ** tau
+    return f_start_hz + FLIGHT_TEST_C2 * np.expm1(FLIGHT_TEST_C1 * tau) * (f_end_hz - f_start_hz)
+
+
+def sweep_phase_rad(
+    t_s: ArrayLike, f_start_hz: float, f_end_hz: float, duration_s: float, *, law: str = "flight-test"
+) -> _FloatArray:
+    """Phase ``θ(t) = ∫0^t 2π f dt`` of a sweep, rad; ``θ(0) = 0``.
+
+    With ``ω0 = 2π f0``, ``ω1 = 2π f1``, ``T = duration_s`` and ``0 <= t <= T``:
+
+    * ``linear``:       ``θ = ω0 t + (ω1 - ω0) t² / (2T)``
+    * ``exponential``:  ``θ = ω0 T / ln(ω1/ω0) · ((ω1/ω0)^(t/T) - 1)``
+    * ``flight-test``:  ``θ = ω0 t + (ω1 - ω0) C2 (T/C1 · (exp(C1 t/T) - 1) - t)``
+
+    After ``T`` the phase grows at ``ω1``. Negative times give phase 0.
+    """
+    _check_sweep(f_start_hz, f_end_hz, duration_s, law)
+    t = _times(t_s)
+    tc = np.clip(t, 0.0, duration_s)
+    w0, w1, T = 2.0 * np.pi * f_start_hz, 2.0 * np.pi * f_end_hz, duration_s
+    if law == "linear":
+        phase = w0 * tc + (w1 - w0) * tc**2 / (2.0 * T)
+    elif law == "exponential":
+        ratio = w1 / w0
+        phase = w0 * T / math.log(ratio) * np.expm1(math.log(ratio) * tc / T)
+    else:
+        c1, c2 = FLIGHT_TEST_C1, FLIGHT_TEST_C2
+        phase = w0 * tc + (w1 - w0) * c2 * (T / c1 * np.expm1(c1 * tc / T) - tc)
+    return phase + w1 * np.clip(t - duration_s, 0.0, None)
+
+
+def sweep_end_s(f_start_hz: float, f_end_hz: float, duration_s: float, *, law: str = "flight-test") -> float:
+    """End time of a sweep signal, s: the first zero of ``sin θ`` at or after ``duration_s``.
+
+    The sweep is continued at ``f_end_hz`` for less than half a period so that it ends on a
+    zero crossing and so back at trim without a jump.
+    """
+    theta_T = float(sweep_phase_rad([duration_s], f_start_hz, f_end_hz, duration_s, law=law)[0])
+    half_cycles = math.ceil(theta_T / math.pi - 1e-9)
+    return duration_s + (half_cycles * math.pi - theta_T) / (2.0 * math.pi * f_end_hz)
+
+
+def _fade(t: _FloatArray, end_s: float, fade_s: float) -> _FloatArray:
+    """Raised-cosine fade-in over [0, fade_s] and fade-out over [end_s - fade_s, end_s]."""
+    if fade_s <= 0.0:
+        return np.ones_like(t)
+    w_in = 0.5 * (1.0 - np.cos(np.pi * np.clip(t / fade_s, 0.0, 1.0)))
+    w_out = 0.5 * (1.0 - np.cos(np.pi * np.clip((end_s - t) / fade_s, 0.0, 1.0)))
+    return w_in * w_out
+
+
+def sweep_deg(
+    t_s: ArrayLike,
+    f_start_hz: float,
+    f_end_hz: float,
+    duration_s: float,
+    amplitude_deg: float,
+    *,
+    law: str = "flight-test",
+    fade_s: float = 0.0,
+    first_sign: int = 1,
+    start_s: float = 0.0,
+) -> _FloatArray:
+    """Ideal frequency sweep ``u = first_sign · A · w(t) · sin θ(t)``, zero outside the input.
+
+    ``θ`` is :func:`sweep_phase_rad` (formulas there), ``w`` a raised-cosine fade-in and
+    fade-out of ``fade_s`` seconds (1 when ``fade_s = 0``). The input lasts from ``start_s``
+    to ``start_s + sweep_end_s(...)``, so it starts and ends at zero deflection.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Sample times, s.
+    f_start_hz, f_end_hz : float
+        Start and end frequency, Hz (0 < f_start < f_end).
+    duration_s : float
+        Sweep time T, s.
+    amplitude_deg : float
+        Amplitude A, deg.
+    law : {"linear", "exponential", "flight-test"}
+    fade_s : float
+        Fade-in/out time, s (>= 0).
+    first_sign : {+1, -1}
+    start_s : float
+        Start of the input, s.
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        Deflection about trim, deg.
+    """
+    t = _times(t_s) - start_s
+    end_s = sweep_end_s(f_start_hz, f_end_hz, duration_s, law=law)
+    phase = sweep_phase_rad(t, f_start_hz, f_end_hz, duration_s, law=law)
+    inside = (t >= 0.0) & (t < end_s)
+    u = first_sign * amplitude_deg * _fade(t, end_s, fade_s) * np.sin(phase)
+    return np.where(inside, u, 0.0)
+
+
+def centred_ramp_limit(t_s: ArrayLike, ideal_deg: ArrayLike, rate_limit_deg_s: float) -> _FloatArray:
+    """Rate-limit a piecewise-constant signal with ramps centred on its switching times.
+
+    A jump of ``Δ`` at sample time ``t_k`` (``ideal[k] != ideal[k-1]``) becomes a ramp of
+    slope ``rate_limit_deg_s`` over ``[t_k - L/2, t_k + L/2]`` with ``L = |Δ|/R``:
+
+    ``u(t) = Σ_k Δ_k · clip((t - t_k)/L_k + 1/2, 0, 1)``
+
+    Each ramp is point-symmetric about its switching time, so the net area ``Σ u·dt`` equals
+    that of the ideal exactly. Ramps of neighbouring jumps must not overlap and must fit
+    inside the sample window; otherwise the step is too short for the rate limit.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Evenly spaced sample times, s.
+    ideal_deg : array_like, shape (n_samples,)
+        Piecewise-constant ideal deflection, deg; its first sample must be 0 (trim).
+    rate_limit_deg_s : float
+        Rate limit R, deg/s (> 0).
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        Executed deflection, deg, ``|Δu| <= R·dt`` between samples.
+
+    Examples
+    --------
+    >>> t = [0.0, 0.1, 0.2, 0.3, 0.4]
+    >>> centred_ramp_limit(t, [0.0, 0.0, 6.0, 6.0, 6.0], 30.0).round(6).tolist()
+    [0.0, 0.0, 3.0, 6.0, 6.0]
+    """
+    if not rate_limit_deg_s > 0.0:
+        raise ManoeuvreDefinitionError(
+            f"rate_limit_deg_s = {rate_limit_deg_s!r} must be > 0 deg/s", field="rate_limit_deg_s"
+        )
+    t = _times(t_s)
+    u = np.asarray(ideal_deg, dtype=np.float64)
+    if u.size and u[0] != 0.0:
+        raise ManoeuvreDefinitionError(
+            f"ideal signal starts at {u[0]!r} deg; it must start at trim (0 deg)", field="ideal_deg"
+        )
+    jumps = np.flatnonzero(np.diff(u)) + 1
+    deltas = u[jumps] - u[jumps - 1]
+    half_s = np.abs(deltas) / rate_limit_deg_s / 2.0
+    times = t[jumps]
+    slack = 1e-9
+    for k in range(len(jumps)):
+        if times[k] - half_s[k] < t[0] - slack:
+            raise ManoeuvreDefinitionError(
+                f"the ramp of the jump at t = {times[k]:.6g} s needs {half_s[k]:.6g} s before it; "
+                "pad the ideal signal with trim", field="ideal_deg",
+            )
+        if times[k] + half_s[k] > t[-1] + slack:
+            raise ManoeuvreDefinitionError(
+                f"the ramp of the jump at t = {times[k]:.6g} s needs {half_s[k]:.6g} s after it; "
+                "pad the ideal signal with trim", field="ideal_deg",
+            )
+        if k and times[k] - times[k - 1] < half_s[k] + half_s[k - 1] - slack:
+            raise ManoeuvreDefinitionError(
+                f"step from t = {times[k - 1]:.6g} s lasts {times[k] - times[k - 1]:.6g} s, shorter "
+                f"than the {half_s[k] + half_s[k - 1]:.6g} s its ramps need at "
+                f"rate_limit_deg_s = {rate_limit_deg_s:g}",
+                field="base_duration_s",
+            )
+    out = np.zeros_like(t)
+    for delta, t_k, half in zip(deltas, times, half_s):
+        out += delta * np.clip((t - t_k) / (2.0 * half) + 0.5, 0.0, 1.0)
+    return out
+
+
+def rate_limited_oscillation(
+    t_s: ArrayLike,
+    envelope_deg: ArrayLike,
+    phase_rad: ArrayLike,
+    frequency_hz: ArrayLike,
+    rate_limit_deg_s: float,
+    *,
+    first_sign: int = 1,
+    margin: float = 0.02,
+) -> _FloatArray:
+    """Executed oscillation ``first_sign · a(t) · sin θ(t)`` whose rate stays within R.
+
+    ``a(t) = min(envelope(t), (1 - margin) · R / ω(t))`` with ``ω = 2π f``: the amplitude is
+    reduced only where ``A·ω`` exceeds the limit, so the signal keeps its phase, frequency
+    and centre (trim). The margin covers the slope of the envelope itself; if the sampled
+    signal still exceeds the limit, the reduced amplitude is scaled down until it does not.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Sample times, s.
+    envelope_deg : array_like, shape (n_samples,)
+        Ideal non-negative amplitude envelope, deg (0 outside the input).
+    phase_rad : array_like, shape (n_samples,)
+        Phase θ(t), rad.
+    frequency_hz : array_like, shape (n_samples,)
+        Instantaneous frequency, Hz (> 0).
+    rate_limit_deg_s : float
+        Rate limit R, deg/s.
+    first_sign : {+1, -1}
+    margin : float
+        Relative margin below R for the amplitude cap.
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        Executed deflection, deg.
+    """
+    if not rate_limit_deg_s > 0.0:
+        raise ManoeuvreDefinitionError(
+            f"rate_limit_deg_s = {rate_limit_deg_s!r} must be > 0 deg/s", field="rate_limit_deg_s"
+        )
+    t = _times(t_s)
+    env = np.asarray(envelope_deg, dtype=np.float64)
+    sin_phase = np.sin(np.asarray(phase_rad, dtype=np.float64))
+    omega = 2.0 * np.pi * np.asarray(frequency_hz, dtype=np.float64)
+    cap_deg_s = (1.0 - margin) * rate_limit_deg_s
+    dt = np.diff(t)
+    for _ in range(20):
+        amplitude = np.minimum(env, cap_deg_s / omega)
+        out = first_sign * amplitude * sin_phase
+        if out.size < 2:
+            return out
+        worst = float(np.max(np.abs(np.diff(out)) / dt))
+        if worst <= rate_limit_deg_s:
+            return out
+        cap_deg_s *= rate_limit_deg_s / worst * (1.0 - 1e-6)
+    raise ManoeuvreDefinitionError(  # pragma: no cover - only for pathological envelopes
+        f"cannot keep the oscillation within rate_limit_deg_s = {rate_limit_deg_s:g}",
+        field="rate_limit_deg_s",
+    )
+
+
+def clip_to_position_limit(deflection_deg: ArrayLike, limit_deg: float) -> _FloatArray:
+    """Saturate a deflection at ``±limit_deg`` about trim (what the actuator would do).
+
+    Examples
+    --------
+    >>> clip_to_position_limit([-20.0, 5.0, 20.0], 15.0).tolist()
+    [-15.0, 5.0, 15.0]
+    """
+    return np.clip(np.asarray(deflection_deg, dtype=np.float64), -limit_deg, limit_deg)
+
+
+def check_position_limit(deflection_deg: ArrayLike, limit_deg: float, *, field: str = "deflection_deg") -> None:
+    """Raise :class:`ManoeuvreDefinitionError` if any ``|deflection| > limit_deg``.
+
+    A designed manoeuvre is refused rather than clipped: clipping would change its net area.
+    """
+    u = np.asarray(deflection_deg, dtype=np.float64)
+    if u.size == 0:
+        return
+    peak = float(np.max(np.abs(u)))
+    if peak > limit_deg + 1e-9:
+        raise ManoeuvreDefinitionError(
+            f"{field} reaches {peak:.6g} deg, beyond the position limit of {limit_deg:g} deg",
+            field=field,
+        )
+
+
+def peak_rate_deg_s(t_s: ArrayLike, deflection_deg: ArrayLike) -> float:
+    """Largest ``|Δu/Δt|`` between consecutive samples, deg/s (0 for fewer than 2 samples)."""
+    t = _times(t_s)
+    u = np.asarray(deflection_deg, dtype=np.float64)
+    if u.size < 2:
+        return 0.0
+    return float(np.max(np.abs(np.diff(u)) / np.diff(t)))
