@@ -407,9 +407,13 @@ class MavlinkLink:
             self._unknown_by_id[unknown_id] = self._unknown_by_id.get(unknown_id, 0) + 1
         by_type = self._by_type
         by_type[name] = by_type.get(name, 0) + 1
-        header = msg._header
-        key = (header.srcSystem, header.srcComponent)
-        duplicate = self._track_sequence(key, header.seq)
+        if kind is _UNKNOWN:  # pymavlink leaves its header empty: read ids from the frame
+            buf = msg._msgbuf
+            seq, key = (buf[4], (buf[5], buf[6])) if buf[0] == 0xFD else (buf[2], (buf[3], buf[4]))
+        else:
+            header = msg._header
+            seq, key = header.seq, (header.srcSystem, header.srcComponent)
+        duplicate = self._track_sequence(key, seq)
         vehicle_ns = self._vehicle_time(msg, name, key, recv_ns)
         if kind is _TIMESYNC:
             self._on_timesync(msg, key, recv_ns)

@@ -1,0 +1,48 @@
+"""Traffic helpers for the telemetry tests: real pymavlink bytes on real loopback sockets."""
+
+from __future__ import annotations
+
+import socket
+import struct
+from telemetry.mavlink import mavlink, new_codec
+
+
+class Vehicle:
+    """A hand-driven MAVLink sender (sysid 1, compid 1) on its own UDP socket."""
+
+    def __init__(self, target: tuple[str, int], *, sysid: int = 1, compid: int = 1) -> None:
+        self.codec = new_codec(sysid, compid)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.target = target
+
+    def frame(self, msg) -> bytes:
+        data = bytes(msg.pack(self.codec))
+        self.codec.seq = (self.codec.seq + 1) % 256
+        return data
+
+    def send(self, msg) -> bytes:
+        data = self.frame(msg)
+        self.sock.sendto(data, self.target)
+        return data
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.target)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def attitude(t_ms: int, roll: float = 0.1):
+    return mavlink.MAVLink_attitude_message(t_ms, roll, 0.2, 0.3, 0.01, 0.02, 0.03)
+
+
+def unknown_frame(seq: int, msgid: int = 42_000, payload: bytes = b"\x01\x02\x03") -> bytes:
+    """A well-formed MAVLink 2 frame with a message id ``common.xml`` does not define."""
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, 1, 1, msgid & 0xFFFF, msgid >> 16)
+    crc = mavlink.x25crc(header[1:] + payload)
+    crc.accumulate(bytes([0]))
+    return header + payload + struct.pack("<H", crc.crc)
+
+
