@@ -250,8 +250,8 @@ def design(spec: ManoeuvreSpec, *, rate_hz: float = DEFAULT_TABLE_RATE_HZ) -> Ma
     --------
     >>> from manoeuvre_lib import load_catalogue
     >>> m = design(load_catalogue().get_entry("stab-doublet-down").spec)
-    >>> round(m.executed.net_area_deg_s, 9), m.limiter_change.peak_rate_executed_deg_s <= 30.0
-    (0.0, True)
+    >>> abs(m.executed.net_area_deg_s) < 1e-9, m.limiter_change.peak_rate_executed_deg_s <= 30.0
+    (True, True)
     """
     validate_spec(spec)
     check_rate_hz(spec, rate_hz)

@@ -210,7 +210,7 @@ def sine_deg(
 
     Examples
     --------
-    >>> [round(x, 6) for x in sine_deg([0.0, 0.25, 0.5, 0.75, 1.0], 1.0, 4.5, 1)]
+    >>> (sine_deg([0.0, 0.25, 0.5, 0.75, 1.0], 1.0, 4.5, 1).round(6) + 0.0).tolist()
     [0.0, 4.5, 0.0, -4.5, 0.0]
     """
     t = _times(t_s) - start_s
@@ -368,7 +368,8 @@ def centred_ramp_limit(t_s: ArrayLike, ideal_deg: ArrayLike, rate_limit_deg_s: f
     ``u(t) = Σ_k Δ_k · clip((t - t_k)/L_k + 1/2, 0, 1)``
 
     Each ramp is point-symmetric about its switching time, so the net area ``Σ u·dt`` equals
-    that of the ideal exactly. Ramps of neighbouring jumps must not overlap and must fit
+    that of the ideal exactly. The slope is a hair (1e-9 relative) below R so that float
+    rounding never shows a sampled rate above R. Ramps of neighbouring jumps must not overlap and must fit
     inside the sample window; otherwise the step is too short for the rate limit.
 
     Parameters
@@ -425,6 +426,7 @@ def centred_ramp_limit(t_s: ArrayLike, ideal_deg: ArrayLike, rate_limit_deg_s: f
                 field="base_duration_s",
             )
     out = np.zeros_like(t)
+    half_s = half_s * (1.0 + 1e-9)
     for delta, t_k, half in zip(deltas, times, half_s):
         out += delta * np.clip((t - t_k) / (2.0 * half) + 0.5, 0.0, 1.0)
     return out

@@ -199,7 +199,8 @@ class ManoeuvreSpec:
         pos, neg = _DIRECTIONS[Surface(self.surface)]
         other = neg if self.direction == pos else pos
         new_id = id if id is not None else re.sub(rf"(^|-){self.direction}($|-)", rf"\g<1>{other}\g<2>", self.id)
-        return dataclasses.replace(self, id=new_id, direction=other)
+        label = re.sub(rf"\b{self.direction}\b", other, self.label)
+        return dataclasses.replace(self, id=new_id, direction=other, label=label)
 
 
 def _coerce(name: str, value: Any, where: str) -> Any:
