@@ -1,0 +1,226 @@
+/* Run screen: flight, planning, upload / verify / arm / start, pre-start checks, live envelope. */
+'use strict';
+
+(function () {
+  const {$, el, api, act, fmt} = hapgs;
+  const TERMINAL = ['completed', 'aborted', 'failed'];
+  // Indicative thresholds, the defaults of groundstation.envelope.rules (the service decides).
+  const PRESTART_V_STD_MAX_M_S = 0.3;
+  const PRESTART_BANK_MAX_DEG = 2.0;
+  const TABLE4 = {v_s_m_s: 6.5, v_o_min_m_s: 9.1, v_o_max_m_s: 11.0, v_ne_m_s: 14.5};
+  const MARGINS = [  // key, label, unit, scale of a "full" bar, warn below
+    ['v_s_m_s', 'V_TAS above V_S', 'm/s', 4.0, 1.0],
+    ['v_o_min_m_s', 'V_TAS above V_O,min', 'm/s', 1.5, 0.3],
+    ['v_o_max_m_s', 'V_TAS below V_O,max', 'm/s', 1.5, 0.3],
+    ['v_ne_m_s', 'V_TAS below V_NE', 'm/s', 5.0, 1.0],
+    ['phi_deg', 'bank to limit', 'deg', 7.0, 2.0],
+    ['nz', 'n_z to band edge', '–', 0.5, 0.1],
+    ['load_ratio', 'load to 50 % target', '–', 0.5, 0.1],
+  ];
+  const vtas = [];          // [t_s, v] of the last 60 s
+  let lastStrip = 0;
+  let refusal = null;       // failed_checks of the last refused start
+
+  /* ---------------------------------------------------------------- flight */
+
+  async function loadFlight() {
+    const flights = await api('GET', '/flights');
+    const open = flights.find(f => f.state === 'open') || null;
+    hapgs.state.flight = open || flights.reduce((a, b) => (!a || b.id > a.id ? b : a), null);
+    const f = hapgs.state.flight;
+    $('#flight-info').replaceChildren(f
+      ? el('span', {}, el('b', {}, `flight ${f.id} ${f.name}`), ` ${f.state}, opened by ${f.opened_by} at ${hapgs.time(f.opened_at)}`,
+          f.recording ? el('span', {class: 'dim'}, ` — ${f.recording.file}, ${f.recording.messages || 0} messages`) : '')
+      : 'no flight yet');
+    $('#flight-open-form').hidden = !!open;
+    $('#flight-close').hidden = !open;
+    return f;
+  }
+  hapgs.loadFlight = loadFlight;
+
+  /* ---------------------------------------------------------------- run */
+
+  function renderRun() {
+    const run = hapgs.state.run;
+    $('#run-id').textContent = run ? `#${run.id}` : '';
+    const state = run ? run.state : 'none';
+    $('#run-state').textContent = state;
+    $('#run-state').className = 'state s-' + state;
+    $('#run-manoeuvre').textContent = run
+      ? `${run.manoeuvre_id}${run.card_id ? ` — card ${run.card_id} entry ${run.card_index + 1}` : ''} — ${run.content_hash || ''}` : 'no run planned';
+    $('#run-reason').hidden = !(run && run.reason);
+    $('#run-reason').textContent = run && run.reason ? `${run.state}: ${run.reason}${run.interrupted ? ' (interrupted)' : ''}` : '';
+    hapgs.setEnabled($('#btn-upload'), !!run && run.state === 'planned');
+    hapgs.setEnabled($('#btn-arm'), !!run && run.state === 'verified');
+    hapgs.setEnabled($('#btn-start'), !!run && run.state === 'armed');
+    const up = run && run.upload;
+    $('#run-upload').textContent = up
+      ? `verified on the autopilot: ${up.remote_path}, ${up.bytes} bytes, CRC32 0x${(up.crc32 >>> 0).toString(16).padStart(8, '0')}, table ${String(up.table_sha256).slice(0, 16)}…` : '';
+    $('#run-history').replaceChildren(...(run ? run.history : []).map(h =>
+      el('li', {}, `${hapgs.time(h.at)} ${h.state}`, h.by ? ` by ${h.by}` : '', h.reason ? ` — ${h.reason}` : '')));
+    $('#prestart-refusal').hidden = !refusal;
+    if (refusal) {
+      $('#prestart-refusal').replaceChildren('Start refused: ',
+        ...refusal.map(c => el('div', {class: 'failed-check'}, el('b', {}, c.check), ': ', c.detail)));
+    }
+    document.body.dataset.runState = state;
+  }
+
+  async function step(button, label, path) {
+    const run = hapgs.state.run;
+    if (!run) return;
+    refusal = null;
+    try {
+      hapgs.state.run = await act(button, label, () => api('POST', `/runs/${run.id}/${path}`));
+    } catch (err) {
+      if (err.data && err.data.failed_checks) refusal = err.data.failed_checks;
+      try { hapgs.state.run = await api('GET', `/runs/${run.id}`); } catch (_) { /* keep */ }
+    }
+    renderRun();
+  }
+
+  /* ---------------------------------------------------------------- pre-start checks */
+
+  function vStd(windowS) {
+    if (!vtas.length) return null;
+    const tEnd = vtas[vtas.length - 1][0];
+    const xs = vtas.filter(([t]) => t >= tEnd - windowS).map(([, v]) => v);
+    if (xs.length < 3) return null;
+    const mean = xs.reduce((a, b) => a + b, 0) / xs.length;
+    return Math.sqrt(xs.reduce((a, b) => a + (b - mean) ** 2, 0) / xs.length);
+  }
+
+  function renderChecks() {
+    const st = hapgs.state, v = st.vehicle, env = st.envelope, tel = st.telemetry;
+    const m = env && env.margins ? env.margins : {};
+    const std = vStd(3.0);
+    const active = Object.keys(st.activeAlerts);
+    const checks = [
+      ['link_alive', v ? v.link_alive : null, v ? `heartbeat ${fmt(v.heartbeat_age_s, 1, 's')} ago` : 'no vehicle message yet'],
+      ['mode_hold', v ? v.mode === 'HOLD' : null, v ? `mode ${v.mode}, player ${v.player_state}` : '—'],
+      ['v_tas_in_band', m.v_o_min_m_s == null ? null : m.v_o_min_m_s >= 0 && m.v_o_max_m_s >= 0,
+        tel ? `V_TAS ${fmt(tel.v_tas_m_s, 2, 'm/s')}` : '—'],
+      ['v_tas_steady', std === null ? null : std <= PRESTART_V_STD_MAX_M_S, `σ(3 s) ${fmt(std, 2, 'm/s')} ≤ ${PRESTART_V_STD_MAX_M_S}`],
+      ['wings_level', tel && tel.phi_deg != null ? Math.abs(tel.phi_deg) <= PRESTART_BANK_MAX_DEG : null,
+        tel ? `φ ${fmt(tel.phi_deg, 1, '°')} (≤ ${PRESTART_BANK_MAX_DEG}°)` : '—'],
+      ['no_active_alert', active.length === 0, active.length ? active.join(', ') : 'none'],
+    ];
+    $('#prestart').replaceChildren(...checks.map(([name, ok, detail]) =>
+      el('li', {class: ok === null ? 'unknown' : ok ? 'pass' : 'fail', dataset: {check: name}},
+        el('span', {class: 'mark'}, ok === null ? '?' : ok ? '✓' : '✗'), ` ${name} `, el('span', {class: 'dim'}, detail))));
+  }
+
+  /* ---------------------------------------------------------------- envelope + telemetry */
+
+  function limitsFrom(tel, m) {
+    if (!tel || tel.v_tas_m_s == null || !m) return TABLE4;
+    const v = tel.v_tas_m_s;
+    const pick = (key, sign) => (m[key] == null ? TABLE4[key] : v + sign * m[key]);
+    return {v_s_m_s: pick('v_s_m_s', -1), v_o_min_m_s: pick('v_o_min_m_s', -1), v_o_max_m_s: pick('v_o_max_m_s', 1), v_ne_m_s: pick('v_ne_m_s', 1)};
+  }
+
+  function renderEnvelope() {
+    const env = hapgs.state.envelope;
+    const status = env ? env.status : '?';
+    $('#env-status').textContent = status;
+    $('#env-status').className = 'state env-' + status;
+    const ttl = env ? env.time_to_limit_s : null;
+    $('#ttl').textContent = ttl == null ? 'time to limit: — (not approaching a limit)' : `time to limit: ${fmt(ttl, 1, 's')}${env.limit ? ` (${env.limit})` : ''}`;
+    $('#ttl').className = 'ttl' + (ttl != null && ttl < 5 ? ' urgent' : '');
+    const m = env && env.margins ? env.margins : {};
+    $('#margins').replaceChildren(...MARGINS.map(([key, label, unit, scale, warn]) => {
+      const value = m[key];
+      const cls = value == null ? 'unknown' : value < 0 ? 'beyond' : value < warn ? 'warn' : 'ok';
+      const width = value == null ? 0 : Math.max(0, Math.min(1, value / scale)) * 100;
+      return el('tr', {class: cls, dataset: {margin: key}},
+        el('th', {}, label), el('td', {class: 'num'}, fmt(value, 2, unit)),
+        el('td', {class: 'bar'}, el('div', {style: `width:${width.toFixed(0)}%`})));
+    }));
+  }
+
+  function renderTelemetry() {
+    const t = hapgs.state.telemetry;
+    const s = t && t.surfaces_deg ? t.surfaces_deg : {};
+    const rows = [
+      ['V_TAS', fmt(t && t.v_tas_m_s, 2, 'm/s')], ['bank φ', fmt(t && t.phi_deg, 1, '°')],
+      ['pitch θ', fmt(t && t.theta_deg, 1, '°')], ['heading ψ', fmt(t && t.psi_deg, 0, '°')],
+      ['n_z', fmt(t && t.nz, 2)], ['altitude', fmt(t && t.alt_m, 1, 'm')],
+      ['surfaces', `stab ${fmt(s.stabiliser, 1)}° ail ${fmt(s.aileron, 1)}° rud ${fmt(s.rudder, 1)}°`],
+      ['load / target', fmt(t && t.load_ratio_max, 2)],
+    ];
+    $('#telemetry').replaceChildren(...rows.map(([k, v]) => el('tr', {}, el('th', {}, k), el('td', {class: 'num'}, v))));
+  }
+
+  function renderStrip() {
+    const now = performance.now();
+    if (now - lastStrip < 200 || document.body.dataset.screen !== 'run') return;
+    lastStrip = now;
+    const lim = limitsFrom(hapgs.state.telemetry, hapgs.state.envelope && hapgs.state.envelope.margins);
+    const t0 = vtas.length ? vtas[vtas.length - 1][0] : 0;
+    hapgs.plot.linePlot($('#vtas-strip'), {
+      series: [{x: vtas.map(([t]) => t - t0), y: vtas.map(([, v]) => v), cls: 'executed', label: 'V_TAS [m/s]'}],
+      hlines: [
+        {y: lim.v_s_m_s, cls: 'hard', label: 'V_S'}, {y: lim.v_o_min_m_s, cls: 'soft', label: 'V_O,min'},
+        {y: lim.v_o_max_m_s, cls: 'soft', label: 'V_O,max'}, {y: lim.v_ne_m_s, cls: 'hard', label: 'V_NE'},
+      ],
+      yRange: [6, 15], xlabel: 't [s]',
+    });
+  }
+
+  hapgs.on('telemetry', msg => {
+    if (msg.v_tas_m_s != null && msg.t_ns != null) {
+      vtas.push([msg.t_ns / 1e9, msg.v_tas_m_s]);
+      const cutoff = msg.t_ns / 1e9 - 60;
+      while (vtas.length && vtas[0][0] < cutoff) vtas.shift();
+    }
+    if (document.body.dataset.screen === 'run') { renderTelemetry(); renderStrip(); renderChecks(); }
+  });
+  hapgs.on('envelope', () => { if (document.body.dataset.screen === 'run') { renderEnvelope(); renderChecks(); } });
+  hapgs.on('vehicle', () => { if (document.body.dataset.screen === 'run') renderChecks(); });
+  hapgs.on('alert', () => { if (document.body.dataset.screen === 'run') renderChecks(); });
+  hapgs.on('run', msg => {
+    const before = hapgs.state.flight && hapgs.state.flight.id;
+    if (document.body.dataset.screen === 'run') renderRun();
+    if (msg.run && msg.run.flight_id !== before && hapgs.state.me) loadFlight().catch(() => {});
+  });
+
+  async function refresh() {
+    await Promise.all([
+      loadFlight(),
+      hapgs.loadCatalogue(),
+      api('GET', '/runs?limit=1').then(runs => { if (runs.length && (!hapgs.state.run || runs[0].id >= hapgs.state.run.id)) hapgs.state.run = runs[0]; }),
+    ]);
+    renderRun(); renderChecks(); renderEnvelope(); renderTelemetry();
+    hapgs.applyRoles();
+  }
+
+  hapgs.screens.run = {
+    show: refresh,
+    refresh: () => refresh().catch(() => {}),
+    init() {
+      $('#btn-upload').addEventListener('click', () => step($('#btn-upload'), 'uploading + verifying…', 'upload'));
+      $('#btn-arm').addEventListener('click', () => step($('#btn-arm'), 'arming…', 'arm'));
+      $('#btn-start').addEventListener('click', () => step($('#btn-start'), 'starting…', 'start'));
+      $('#plan-form').addEventListener('submit', event => {
+        event.preventDefault();
+        act($('#plan-form button'), 'planning…', async () => {
+          refusal = null;
+          hapgs.state.run = await api('POST', '/runs', {manoeuvre_id: $('#plan-manoeuvre').value});
+          renderRun();
+        }).catch(() => {});
+      });
+      $('#flight-open-form').addEventListener('submit', event => {
+        event.preventDefault();
+        act($('#flight-open-form button'), 'opening…', async () => {
+          await api('POST', '/flights', {name: $('#flight-name').value.trim(), notes: '', metadata: {opened_from: 'console'}});
+          $('#flight-name').value = '';
+          await loadFlight();
+        }).catch(() => {});
+      });
+      $('#flight-close').addEventListener('click', () => act($('#flight-close'), 'closing…', async () => {
+        await api('POST', `/flights/${hapgs.state.flight.id}/close`);
+        await loadFlight();
+      }).catch(() => {}));
+    },
+  };
+})();
