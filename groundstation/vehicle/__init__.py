@@ -1,0 +1,29 @@
+"""The vehicle side of the ground station: commands, verified upload, pre-start checks.
+
+Error tree::
+
+    RuntimeError
+     └── VehicleError            the vehicle did not do what we asked
+          └── CommandRefused     COMMAND_ACK refusal (.reason_code, .reason, .result)
+    TimeoutError
+     └── LinkLost                no answer after all retries
+    ValueError
+     └── TableFileError          the table file is malformed before anything is sent
+
+See docs/protocol.md for the MAVLink contract and docs/envelope.md for the abort path.
+"""
+
+from .checks import CheckResult, failed_checks, prestart_checks
+from .client import (
+    CMD_ABORT, CMD_ARM, CMD_START, CMD_VERIFY, MODE_NAMES, PLAYER_STATES, AbortHandle, UploadReport,
+    VehicleClient, VehicleSnapshot,
+)
+from .errors import REASON_TEXT, CommandRefused, LinkLost, TableFileError, VehicleError
+from .table_file import TableFileInfo, content_hash_words, default_remote_path, inspect_table_file
+
+__all__ = [
+    "AbortHandle", "CMD_ABORT", "CMD_ARM", "CMD_START", "CMD_VERIFY", "CheckResult", "CommandRefused",
+    "LinkLost", "MODE_NAMES", "PLAYER_STATES", "REASON_TEXT", "TableFileError", "TableFileInfo",
+    "UploadReport", "VehicleClient", "VehicleError", "VehicleSnapshot", "content_hash_words",
+    "default_remote_path", "failed_checks", "inspect_table_file", "prestart_checks",
+]
