@@ -1,0 +1,64 @@
+"""Catalogue: list, show, preview, propose, approve."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Path, Query
+
+from ...schemas import (ApprovalCreate, ErrorBody, ManoeuvreDetail, ManoeuvreSummary, Preview, ProposalCreate,
+                        ProposalPublic)
+from ..deps import Approver, Engineer, ServicesDep, Viewer
+
+router = APIRouter(prefix="/catalogue", tags=["catalogue"], responses={404: {"model": ErrorBody}})
+
+ManoeuvreId = Annotated[str, Path(max_length=64, description="catalogue id, e.g. stab-13211-long-down")]
+ProposalId = Annotated[int, Path(ge=1, le=2**53)]
+
+
+@router.get("", response_model=list[ManoeuvreSummary], summary="All manoeuvres with approval state")
+def list_catalogue(services: ServicesDep, _: Viewer) -> Any:
+    return services.catalogue.list()
+
+
+@router.get("/proposals", response_model=list[ProposalPublic], summary="Proposals, newest first")
+def list_proposals(services: ServicesDep, _: Viewer,
+                   status: Literal["pending", "approved", "superseded"] | None = None) -> Any:
+    return [services.catalogue.proposal_public(p) for p in services.catalogue.proposals(status)]
+
+
+@router.post("/proposals", response_model=ProposalPublic, status_code=201, summary="Propose a new or changed manoeuvre",
+             responses={422: {"model": ErrorBody}})
+def propose(body: ProposalCreate, services: ServicesDep, operator: Engineer) -> Any:
+    proposal = services.catalogue.propose(operator, body.spec, body.note)
+    services.audit.record(operator, "catalogue.propose", target=f"proposal:{proposal.id}",
+                          manoeuvre_id=proposal.manoeuvre_id, content_hash=proposal.content_hash, kind=proposal.kind)
+    return services.catalogue.proposal_public(proposal)
+
+
+@router.get("/proposals/{proposal_id}", response_model=ProposalPublic, summary="One proposal")
+def get_proposal(proposal_id: ProposalId, services: ServicesDep, _: Viewer) -> Any:
+    return services.catalogue.proposal_public(services.catalogue.proposal(proposal_id))
+
+
+@router.post("/proposals/{proposal_id}/approve", response_model=ProposalPublic,
+             summary="Approve a proposal (approver, not its author)",
+             responses={403: {"model": ErrorBody}, 409: {"model": ErrorBody}})
+def approve(proposal_id: ProposalId, body: ApprovalCreate, services: ServicesDep, operator: Approver) -> Any:
+    proposal = services.catalogue.approve(operator, proposal_id, basis=body.basis, content_hash=body.content_hash)
+    services.audit.record(operator, "catalogue.approve", target=f"proposal:{proposal_id}",
+                          manoeuvre_id=proposal.manoeuvre_id, content_hash=proposal.content_hash, basis=body.basis)
+    return services.catalogue.proposal_public(proposal)
+
+
+@router.get("/{manoeuvre_id}", response_model=ManoeuvreDetail, summary="One manoeuvre: spec, approval, properties")
+def show(manoeuvre_id: ManoeuvreId, services: ServicesDep, _: Viewer) -> Any:
+    return services.catalogue.detail(manoeuvre_id)
+
+
+@router.get("/{manoeuvre_id}/preview", response_model=Preview, summary="The table as it would be uploaded",
+            responses={422: {"model": ErrorBody}})
+def preview(manoeuvre_id: ManoeuvreId, services: ServicesDep, _: Viewer,
+            rate_hz: Annotated[float, Query(description="table rate, Hz, in (0, 1000]")] = 100.0,
+            ideal: bool = False) -> Any:
+    return services.catalogue.preview(manoeuvre_id, rate_hz=rate_hz, ideal=ideal)

@@ -1,0 +1,64 @@
+"""The live WebSocket: run state, vehicle, telemetry, envelope margins, alerts."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from ...core.errors import Unauthenticated
+
+router = APIRouter(tags=["live"])
+
+
+@router.websocket("/live")
+async def live(websocket: WebSocket) -> None:
+    """Stream JSON messages (see docs/api.md); auth with ``?token=``."""
+    services = websocket.app.state.services
+    token = websocket.query_params.get("token")
+    if token is None:
+        auth = websocket.headers.get("authorization", "")
+        token = auth[7:] if auth.lower().startswith("bearer ") else None
+    try:
+        operator = services.tokens.authenticate(token)
+    except Unauthenticated as exc:
+        await websocket.close(code=4401, reason=str(exc)[:120])
+        return
+    await websocket.accept()
+    hub = services.live
+    queue = hub.subscribe()
+    try:
+        await websocket.send_text(json.dumps({"type": "hello", "user": {"name": operator.name, "role": operator.role.name},
+                                              "server_time_ns": time.time_ns()}))
+        latest = services.runs.latest()
+        await websocket.send_text(json.dumps({"type": "run", "run": services.runs.public(latest) if latest else None}))
+
+        async def pump() -> None:
+            while True:
+                text = await queue.get()
+                await websocket.send_text(text)
+
+        async def receive() -> None:
+            while True:
+                raw = await websocket.receive_text()
+                try:
+                    message = json.loads(raw)
+                except ValueError:
+                    message = None
+                if isinstance(message, dict) and message.get("type") == "ping":
+                    await websocket.send_text(json.dumps({"type": "pong", "server_time_ns": time.time_ns()}))
+
+        tasks = [asyncio.create_task(pump()), asyncio.create_task(receive())]
+        done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        for task in pending:
+            task.cancel()
+        for task in done:
+            exc = task.exception()
+            if exc is not None and not isinstance(exc, (WebSocketDisconnect, RuntimeError)):
+                raise exc
+    except WebSocketDisconnect:
+        pass
+    finally:
+        hub.unsubscribe(queue)

@@ -1,0 +1,62 @@
+"""Runs and the abort."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Path, Query
+
+from ...schemas import RUN_STATES, AbortRequest, AbortResult, ErrorBody, RunCreate, RunPublic
+from ..deps import Director, ServicesDep, Viewer
+from ...core.errors import InvalidInput
+
+router = APIRouter(tags=["runs"], responses={404: {"model": ErrorBody}, 409: {"model": ErrorBody}})
+
+RunId = Annotated[int, Path(ge=1, le=2**53)]
+
+
+@router.get("/runs", response_model=list[RunPublic], summary="Runs, newest first")
+def list_runs(services: ServicesDep, _: Viewer,
+              flight_id: Annotated[int | None, Query(ge=1, le=2**53)] = None,
+              state: str | None = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> Any:
+    if state is not None and state not in RUN_STATES:
+        raise InvalidInput(f"state = {state!r} is not one of {', '.join(RUN_STATES)}", field="query.state")
+    return [services.runs.public(r) for r in services.runs.list(flight_id=flight_id, state=state, limit=limit)]
+
+
+@router.post("/runs", response_model=RunPublic, status_code=201, summary="Plan a run of an approved manoeuvre",
+             responses={422: {"model": ErrorBody}})
+def create_run(body: RunCreate, services: ServicesDep, operator: Director) -> Any:
+    run = services.runs.create(operator, manoeuvre_id=body.manoeuvre_id, card_id=body.card_id,
+                               card_index=body.card_index, flight_id=body.flight_id)
+    return services.runs.public(run)
+
+
+@router.get("/runs/{run_id}", response_model=RunPublic, summary="One run with its history")
+def get_run(run_id: RunId, services: ServicesDep, _: Viewer) -> Any:
+    return services.runs.public(services.runs.get(run_id))
+
+
+@router.post("/runs/{run_id}/upload", response_model=RunPublic, summary="Upload and verify the table (planned → verified)")
+def upload(run_id: RunId, services: ServicesDep, operator: Director) -> Any:
+    return services.runs.public(services.control.upload(operator, run_id))
+
+
+@router.post("/runs/{run_id}/arm", response_model=RunPublic, summary="Arm (verified → armed)")
+def arm(run_id: RunId, services: ServicesDep, operator: Director) -> Any:
+    return services.runs.public(services.control.arm(operator, run_id))
+
+
+@router.post("/runs/{run_id}/start", response_model=RunPublic, summary="Start after pre-start checks (armed → running)")
+def start(run_id: RunId, services: ServicesDep, operator: Director) -> Any:
+    return services.runs.public(services.control.start(operator, run_id))
+
+
+@router.post("/abort", response_model=AbortResult, summary="Abort whatever runs (every authenticated role)")
+def abort(services: ServicesDep, operator: Viewer,
+          body: Annotated[AbortRequest | None, Body()] = None) -> Any:
+    reason = body.reason if body is not None else "operator abort"
+    run, outcome = services.control.abort(operator, reason)
+    return AbortResult(run_id=run.id if run else None, run_state=run.state if run else None,
+                       acked=outcome.acked, attempts=outcome.attempts, latency_ms=outcome.latency_ms)

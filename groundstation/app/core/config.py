@@ -1,0 +1,77 @@
+"""Service settings, built by one factory so tests can swap them.
+
+Environment variables (read by :func:`get_settings` only): ``HAPGS_DATA`` (data directory),
+``HAPGS_MAVLINK`` (connection string; unset = embedded SITL, ``none`` = no vehicle),
+``HAPGS_CORS_ORIGINS`` (comma-separated; unset = CORS closed).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+__all__ = ["Settings", "get_settings", "VehicleMode"]
+
+VehicleMode = Literal["embedded", "connect", "off"]
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything the service needs to start.
+
+    Attributes
+    ----------
+    data_dir : Path
+        Holds ``hapgs.sqlite3`` and ``recordings/`` (MCAP files).
+    vehicle_mode : {"embedded", "connect", "off"}
+        ``embedded`` starts the SITL on loopback and connects to it; ``connect`` uses
+        ``mavlink``; ``off`` runs without a vehicle (catalogue, cards, audit only).
+    mavlink : str or None
+        Connection string for ``connect`` (for example ``udpout:127.0.0.1:14550``).
+    cors_origins : tuple of str
+        Allowed browser origins; empty keeps CORS closed.
+    live_rate_hz : float
+        Rate of telemetry and envelope messages on the live WebSocket, Hz.
+    abort_timeout_s : float
+        How long the abort resends before giving up, s.
+    """
+
+    data_dir: Path = Path("hapgs-data")
+    vehicle_mode: VehicleMode = "off"
+    mavlink: str | None = None
+    cors_origins: tuple[str, ...] = ()
+    live_rate_hz: float = 10.0
+    abort_timeout_s: float = 3.0
+    sitl_speed: float = 1.0
+
+    @property
+    def db_path(self) -> Path:
+        """The SQLite database file."""
+        return self.data_dir / "hapgs.sqlite3"
+
+    @property
+    def recordings_dir(self) -> Path:
+        """Where flight recordings (MCAP) are written."""
+        return self.data_dir / "recordings"
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """Build settings from the environment (cached; override in tests)."""
+    mavlink = os.environ.get("HAPGS_MAVLINK")
+    if mavlink is None:
+        mode: VehicleMode = "embedded"
+    elif mavlink.lower() == "none":
+        mode, mavlink = "off", None
+    else:
+        mode = "connect"
+    origins = tuple(o.strip() for o in os.environ.get("HAPGS_CORS_ORIGINS", "").split(",") if o.strip())
+    return Settings(
+        data_dir=Path(os.environ.get("HAPGS_DATA", "hapgs-data")),
+        vehicle_mode=mode,
+        mavlink=mavlink,
+        cors_origins=origins,
+    )

@@ -1,0 +1,191 @@
+"""SQLite store of the service: one file, WAL journal, numbered migrations.
+
+One connection shared by all threads behind a lock (sqlite3 serialises writes anyway); every
+public method is one short transaction. Row values are plain Python; JSON columns hold
+``*_json`` text.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Database", "utc_now", "MIGRATIONS"]
+
+MIGRATIONS: Sequence[str] = (
+    # 1: the initial schema
+    """
+    CREATE TABLE tokens (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL,
+        role TEXT NOT NULL,
+        secret_sha256 TEXT NOT NULL,
+        created_at TEXT NOT NULL,
+        revoked_at TEXT
+    );
+    CREATE TABLE proposals (
+        id INTEGER PRIMARY KEY,
+        manoeuvre_id TEXT NOT NULL,
+        kind TEXT NOT NULL,
+        spec_json TEXT NOT NULL,
+        content_hash TEXT NOT NULL,
+        note TEXT NOT NULL DEFAULT '',
+        author TEXT NOT NULL,
+        created_at TEXT NOT NULL,
+        status TEXT NOT NULL DEFAULT 'pending',
+        approved_by TEXT,
+        approved_at TEXT,
+        basis TEXT
+    );
+    CREATE INDEX proposals_by_manoeuvre ON proposals (manoeuvre_id, status);
+    CREATE TABLE cards (
+        id TEXT PRIMARY KEY,
+        name TEXT NOT NULL,
+        entries_json TEXT NOT NULL,
+        builtin INTEGER NOT NULL DEFAULT 0,
+        created_by TEXT NOT NULL,
+        created_at TEXT NOT NULL
+    );
+    CREATE TABLE flights (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL,
+        notes TEXT NOT NULL DEFAULT '',
+        metadata_json TEXT NOT NULL DEFAULT '{}',
+        state TEXT NOT NULL,
+        opened_by TEXT NOT NULL,
+        opened_at TEXT NOT NULL,
+        closed_at TEXT,
+        recording_files_json TEXT NOT NULL DEFAULT '[]'
+    );
+    CREATE TABLE runs (
+        id INTEGER PRIMARY KEY,
+        manoeuvre_id TEXT NOT NULL,
+        content_hash TEXT NOT NULL,
+        spec_json TEXT NOT NULL,
+        flight_id INTEGER REFERENCES flights (id),
+        card_id TEXT,
+        card_index INTEGER,
+        state TEXT NOT NULL,
+        reason TEXT,
+        interrupted INTEGER NOT NULL DEFAULT 0,
+        created_by TEXT NOT NULL,
+        created_at TEXT NOT NULL,
+        updated_at TEXT NOT NULL,
+        upload_json TEXT
+    );
+    CREATE INDEX runs_by_state ON runs (state);
+    CREATE TABLE run_history (
+        id INTEGER PRIMARY KEY,
+        run_id INTEGER NOT NULL REFERENCES runs (id),
+        state TEXT NOT NULL,
+        at TEXT NOT NULL,
+        by TEXT NOT NULL,
+        reason TEXT
+    );
+    CREATE INDEX run_history_by_run ON run_history (run_id);
+    CREATE TABLE audit (
+        id INTEGER PRIMARY KEY,
+        at TEXT NOT NULL,
+        actor TEXT NOT NULL,
+        role TEXT,
+        action TEXT NOT NULL,
+        target TEXT,
+        result TEXT NOT NULL,
+        detail_json TEXT NOT NULL DEFAULT '{}'
+    );
+    """,
+)
+
+
+def utc_now() -> str:
+    """Current UTC time as ISO 8601 with a ``Z`` suffix, microseconds."""
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+class Database:
+    """The service's SQLite file.
+
+    Parameters
+    ----------
+    path : Path
+        Database file; its directory is created. ``":memory:"`` is not supported (WAL).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10.0)
+        self._conn.row_factory = sqlite3.Row
+        self._conn.execute("PRAGMA journal_mode=WAL")
+        self._conn.execute("PRAGMA synchronous=NORMAL")
+        self._conn.execute("PRAGMA foreign_keys=ON")
+        self._migrate()
+
+    def _migrate(self) -> None:
+        with self._lock:
+            version = self._conn.execute("PRAGMA user_version").fetchone()[0]
+            for number, script in enumerate(MIGRATIONS[version:], start=version + 1):
+                self._conn.execute("BEGIN IMMEDIATE")
+                try:
+                    for statement in script.split(";"):
+                        if statement.strip():
+                            self._conn.execute(statement)
+                    self._conn.execute(f"PRAGMA user_version = {number}")
+                    self._conn.execute("COMMIT")
+                except BaseException:
+                    self._conn.execute("ROLLBACK")
+                    raise
+
+    @property
+    def schema_version(self) -> int:
+        """Number of applied migrations."""
+        return int(self.query_value("PRAGMA user_version"))
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """Run several statements atomically (``BEGIN IMMEDIATE`` … ``COMMIT``)."""
+        with self._lock:
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._conn
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            self._conn.execute("COMMIT")
+
+    def execute(self, sql: str, params: Sequence[Any] | dict[str, Any] = ()) -> sqlite3.Cursor:
+        """Run one statement in its own transaction (autocommit)."""
+        with self._lock:
+            return self._conn.execute(sql, params)
+
+    def query(self, sql: str, params: Sequence[Any] | dict[str, Any] = ()) -> list[sqlite3.Row]:
+        """All rows of a query."""
+        with self._lock:
+            return self._conn.execute(sql, params).fetchall()
+
+    def query_one(self, sql: str, params: Sequence[Any] | dict[str, Any] = ()) -> sqlite3.Row | None:
+        """The first row of a query, or ``None``."""
+        with self._lock:
+            return self._conn.execute(sql, params).fetchone()
+
+    def query_value(self, sql: str, params: Sequence[Any] | dict[str, Any] = ()) -> Any:
+        """The first column of the first row, or ``None``."""
+        row = self.query_one(sql, params)
+        return None if row is None else row[0]
+
+    def close(self) -> None:
+        """Close the connection (checkpoints the WAL)."""
+        with self._lock:
+            self._conn.close()
+
+
+def dumps(value: Any) -> str:
+    """Compact, key-sorted JSON for a JSON column."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))

@@ -1,0 +1,115 @@
+"""The app factory: :func:`create_app` builds the FastAPI service from :class:`Settings`."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from .api.routes import audit, cards, catalogue, flights, health, live, rehearsal, runs
+from .core.config import Settings, get_settings
+from .core.handlers import install_handlers
+from .core.middleware import AuditRequestsMiddleware
+from .services.container import Services, build_services
+from .services.live_sampler import live_sample
+
+__all__ = ["create_app", "API_PREFIX"]
+
+logger = logging.getLogger(__name__)
+
+API_PREFIX = "/api/v1"
+
+_DESCRIPTION = """Flight-test ground station for flexible high-altitude platforms.
+
+Bearer tokens (`hapgs token create --role ROLE --name NAME`); roles viewer < engineer <
+approver < director. Errors are `{"error", "detail", "field"}`. See docs/api.md."""
+
+
+def _make_vehicle(settings: Settings) -> Any | None:
+    if settings.vehicle_mode == "off":
+        return None
+    from .services.flight_control import FlightControl
+
+    return FlightControl.from_settings(settings)
+
+
+def _on_startup(services: Services) -> None:
+    recovered = services.runs.recover_after_restart()
+    if recovered and services.vehicle is not None:
+        try:
+            services.vehicle.abort("service restart", actor="system")
+        except Exception:
+            logger.exception("abort after restart failed")
+    flight = services.flights.resume_after_restart()
+    services.audit.record("system", "service.start", result="ok",
+                          recovered_runs=[r.id for r in recovered], open_flight=flight.id if flight else None,
+                          vehicle_mode=services.settings.vehicle_mode)
+    hub = services.live
+    services.runs.listeners.append(lambda run: hub.publish({"type": "run", "run": services.runs.public(run)}))
+    if services.vehicle is not None:
+        services.vehicle.attach(services.control, services.audit, hub)
+
+
+def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) -> FastAPI:
+    """Build the service.
+
+    Parameters
+    ----------
+    settings : Settings, optional
+        Defaults to :func:`get_settings` (environment).
+    vehicle : FlightControl, optional
+        A ready vehicle object (tests build one against a SITL); by default one is made from
+        ``settings.vehicle_mode``.
+    """
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        services = build_services(settings, vehicle=vehicle if vehicle is not None else _make_vehicle(settings))
+        app.state.services = services
+        services.live.bind(asyncio.get_running_loop())
+        _on_startup(services)
+        services.live.start_sampler(settings.live_rate_hz, lambda slow: live_sample(services, slow))
+        try:
+            yield
+        finally:
+            await services.live.stop()
+            services.audit.record("system", "service.stop")
+            services.close()
+
+    app = FastAPI(
+        title="hapgs ground station",
+        version="1",
+        description=_DESCRIPTION,
+        lifespan=lifespan,
+        openapi_url=f"{API_PREFIX}/openapi.json",
+        docs_url=f"{API_PREFIX}/docs",
+        redoc_url=None,
+    )
+    app.dependency_overrides[get_settings] = lambda: settings
+    install_handlers(app)
+
+    api = APIRouter(prefix=API_PREFIX)
+    for module in (health, catalogue, cards, flights, runs, audit, rehearsal, live):
+        api.include_router(module.router)
+    app.include_router(api)
+
+    app.add_middleware(AuditRequestsMiddleware, record=lambda *a, **k: app.state.services.audit.record(*a, **k))
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
+                           allow_methods=["GET", "POST"], allow_headers=["Authorization", "Content-Type"])
+    try:
+        from ..web import WEB_ROOT
+    except ImportError:  # the console is optional
+        WEB_ROOT = None
+    if WEB_ROOT is not None and (Path(WEB_ROOT) / "index.html").exists():
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/", StaticFiles(directory=WEB_ROOT, html=True), name="console")
+    return app

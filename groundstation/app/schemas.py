@@ -1,0 +1,232 @@
+"""API schemas (pydantic): what goes over the wire, not what sits in the database."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "ErrorBody", "Me", "Health", "Approval", "ManoeuvreSummary", "ManoeuvreDetail", "Preview",
+    "ProposalCreate", "ProposalPublic", "ApprovalCreate", "CardCreate", "CardEntry", "CardPublic",
+    "FlightCreate", "FlightPublic", "Recording", "RunCreate", "RunPublic", "RunHistoryEntry",
+    "AbortRequest", "AbortResult", "AuditEntry", "RehearsalCreate", "RehearsalResult",
+    "RehearsalEntry", "RUN_STATES", "MANOEUVRE_ID_PATTERN", "CARD_ID_PATTERN",
+]
+
+RUN_STATES = ("planned", "uploading", "verified", "armed", "running", "completed", "aborted", "failed")
+RunState = Literal["planned", "uploading", "verified", "armed", "running", "completed", "aborted", "failed"]
+MANOEUVRE_ID_PATTERN = r"^[a-z0-9][a-z0-9-]{0,63}$"
+CARD_ID_PATTERN = r"^[a-z0-9][a-z0-9-]{0,63}$"
+
+
+class _In(BaseModel):
+    """Request bodies refuse unknown keys so a typo is a 422, not silently ignored."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class ErrorBody(BaseModel):
+    error: str
+    detail: str
+    field: str | None = None
+
+
+class Me(BaseModel):
+    name: str
+    role: str
+
+
+class Health(BaseModel):
+    status: str
+    version: str
+    vehicle_link: bool
+
+
+class Approval(BaseModel):
+    approved_by: str
+    approved_at: str
+    basis: str
+    content_hash: str
+
+
+class ManoeuvreSummary(BaseModel):
+    id: str
+    surface: str | None = None
+    kind: str | None = None
+    direction: str | None = None
+    content_hash: str
+    approved: bool
+    source: Literal["packaged", "proposal"]
+    pending_proposals: int = 0
+
+
+class ManoeuvreDetail(ManoeuvreSummary):
+    spec: dict[str, Any]
+    approval: Approval | None
+    properties: dict[str, Any]
+
+
+class Preview(BaseModel):
+    id: str
+    rate_hz: float
+    ideal: bool
+    content_hash: str
+    columns: list[str]
+    t_s: list[float]
+    stabiliser_deg: list[float]
+    aileron_deg: list[float]
+    rudder_deg: list[float]
+    properties: dict[str, Any]
+
+
+class ProposalCreate(_In):
+    spec: dict[str, Any]
+    note: str = Field("", max_length=2000)
+
+
+class ApprovalCreate(_In):
+    basis: str = Field(min_length=1, max_length=2000)
+    content_hash: str = Field(min_length=1, max_length=200)
+
+
+class ProposalPublic(BaseModel):
+    proposal_id: int
+    manoeuvre_id: str
+    kind: Literal["new", "change"]
+    spec: dict[str, Any]
+    content_hash: str
+    note: str
+    author: str
+    created_at: str
+    status: Literal["pending", "approved", "superseded"]
+    approval: Approval | None
+
+
+class CardCreate(_In):
+    id: str = Field(pattern=CARD_ID_PATTERN)
+    name: str = Field(min_length=1, max_length=200)
+    entries: list[str] = Field(min_length=1, max_length=100)
+
+
+class CardEntry(BaseModel):
+    index: int
+    manoeuvre_id: str
+    last_run_id: int | None = None
+    last_run_state: str | None = None
+
+
+class CardPublic(BaseModel):
+    id: str
+    name: str
+    builtin: bool
+    created_by: str
+    created_at: str
+    entries: list[CardEntry]
+
+
+class FlightCreate(_In):
+    name: str = Field(min_length=1, max_length=200)
+    notes: str = Field("", max_length=5000)
+    metadata: dict[str, Any] = Field(default_factory=dict)
+
+
+class Recording(BaseModel):
+    file: str | None
+    files: list[str]
+    size_bytes: int
+    messages: int | None = None
+
+
+class FlightPublic(BaseModel):
+    id: int
+    name: str
+    notes: str
+    metadata: dict[str, Any]
+    state: Literal["open", "closed"]
+    opened_by: str
+    opened_at: str
+    closed_at: str | None
+    recording: Recording
+
+
+class RunCreate(_In):
+    manoeuvre_id: str | None = Field(None, pattern=MANOEUVRE_ID_PATTERN)
+    card_id: str | None = Field(None, pattern=CARD_ID_PATTERN)
+    card_index: int | None = Field(None, ge=0, le=99)
+    flight_id: int | None = Field(None, ge=1)
+
+
+class RunHistoryEntry(BaseModel):
+    state: str
+    at: str
+    by: str
+    reason: str | None
+
+
+class RunPublic(BaseModel):
+    id: int
+    manoeuvre_id: str
+    content_hash: str
+    flight_id: int | None
+    card_id: str | None
+    card_index: int | None
+    state: RunState
+    reason: str | None
+    interrupted: bool
+    created_by: str
+    created_at: str
+    updated_at: str
+    upload: dict[str, Any] | None
+    history: list[RunHistoryEntry]
+
+
+class AbortRequest(_In):
+    reason: str = Field("operator abort", max_length=500)
+
+
+class AbortResult(BaseModel):
+    run_id: int | None
+    run_state: str | None
+    acked: bool
+    attempts: int
+    latency_ms: float | None
+
+
+class AuditEntry(BaseModel):
+    id: int
+    at: str
+    actor: str
+    role: str | None
+    action: str
+    target: str | None
+    result: str
+    detail: dict[str, Any]
+
+
+class RehearsalCreate(_In):
+    card_id: str | None = Field(None, pattern=CARD_ID_PATTERN)
+    manoeuvre_ids: list[str] | None = Field(None, min_length=1, max_length=40)
+    turbulence: bool = False
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    plots: bool = True
+
+
+class RehearsalEntry(BaseModel):
+    manoeuvre_id: str
+    approved: bool
+    peaks: dict[str, float]
+    limits: dict[str, float]
+    would_abort: bool
+    abort_reason: str | None
+    abort_t_s: float | None
+    alerts: list[dict[str, Any]] = []
+    history: dict[str, list[float]]
+    plot_png_base64: str | None
+
+
+class RehearsalResult(BaseModel):
+    card_id: str | None
+    turbulence: bool
+    seed: int
+    results: list[RehearsalEntry]

@@ -1,0 +1,90 @@
+"""The audit log: who did what, when, with which result."""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from ..db import Database, utc_now
+from ..models import AuditRow, Operator
+
+__all__ = ["AuditLog"]
+
+logger = logging.getLogger(__name__)
+
+
+def _jsonable(value: Any) -> Any:
+    try:
+        json.dumps(value)
+        return value
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+class AuditLog:
+    """Append-only audit table.
+
+    Parameters
+    ----------
+    db : Database
+        The service database.
+    """
+
+    def __init__(self, db: Database) -> None:
+        self._db = db
+
+    def record(
+        self,
+        actor: Operator | str,
+        action: str,
+        *,
+        target: str | None = None,
+        result: str = "ok",
+        **detail: Any,
+    ) -> int:
+        """Append one entry and return its id. ``detail`` values must be JSON-able (else repr)."""
+        name, role = (actor.name, actor.role.name) if isinstance(actor, Operator) else (str(actor), None)
+        clean = {k: _jsonable(v) for k, v in detail.items()}
+        cursor = self._db.execute(
+            "INSERT INTO audit (at, actor, role, action, target, result, detail_json) VALUES (?,?,?,?,?,?,?)",
+            (utc_now(), name, role, action, target, result, json.dumps(clean, sort_keys=True)),
+        )
+        return int(cursor.lastrowid)
+
+    def vehicle_callback(self, actor: str = "system"):
+        """A ``audit(event, **fields)`` callable for the vehicle client (E2's interface)."""
+
+        def audit(event: str, **fields: Any) -> None:
+            result = str(fields.pop("result", "ok"))
+            who = str(fields.pop("actor", actor))
+            try:
+                self.record(who, f"vehicle.{event}", target="vehicle", result=result, **fields)
+            except Exception:  # the audit must never stop a command, above all an abort
+                logger.exception("audit write failed for vehicle event %s", event)
+
+        return audit
+
+    def list(
+        self,
+        *,
+        limit: int = 100,
+        before_id: int | None = None,
+        actor: str | None = None,
+        action: str | None = None,
+    ) -> list[AuditRow]:
+        """Newest entries first, filtered; ``action`` matches a prefix (``run.`` → all run actions)."""
+        sql = "SELECT * FROM audit WHERE 1=1"
+        params: list[Any] = []
+        if before_id is not None:
+            sql += " AND id < ?"
+            params.append(before_id)
+        if actor is not None:
+            sql += " AND actor = ?"
+            params.append(actor)
+        if action is not None:
+            sql += " AND action LIKE ? ESCAPE '\\'"
+            params.append(action.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%")
+        sql += " ORDER BY id DESC LIMIT ?"
+        params.append(limit)
+        return [AuditRow.from_row(r) for r in self._db.query(sql, params)]

@@ -1,0 +1,119 @@
+"""Flights: a period of flying, with its MCAP recording and metadata."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Protocol
+
+from ..core.errors import Conflict, NotFound
+from ..db import Database, utc_now
+from ..models import FlightRow, Operator
+
+__all__ = ["FlightService", "Recorder"]
+
+
+class Recorder(Protocol):
+    """What the flight service needs from the vehicle side to record a flight."""
+
+    def start_recording(self, path: Path, metadata: dict[str, str]) -> None:
+        """Start writing all telemetry to the MCAP file ``path`` with ``metadata``."""
+
+    def stop_recording(self) -> dict[str, Any]:
+        """Finish the file; return stats (``messages``)."""
+
+
+class FlightService:
+    """Open, close and list flights; recordings live in ``recordings_dir``."""
+
+    def __init__(self, db: Database, recordings_dir: Path, recorder: Recorder | None) -> None:
+        self._db = db
+        self._dir = Path(recordings_dir)
+        self._dir.mkdir(parents=True, exist_ok=True)
+        self._recorder = recorder
+
+    def get(self, flight_id: int, *, field: str = "path.flight_id") -> FlightRow:
+        row = self._db.query_one("SELECT * FROM flights WHERE id=?", (flight_id,))
+        if row is None:
+            raise NotFound(f"no flight with id {flight_id}", field=field)
+        return FlightRow.from_row(row)
+
+    def list(self) -> list[FlightRow]:
+        return [FlightRow.from_row(r) for r in self._db.query("SELECT * FROM flights ORDER BY id DESC")]
+
+    def open_flight(self) -> FlightRow | None:
+        row = self._db.query_one("SELECT * FROM flights WHERE state='open' ORDER BY id DESC LIMIT 1")
+        return None if row is None else FlightRow.from_row(row)
+
+    def _metadata(self, flight: FlightRow) -> dict[str, str]:
+        meta = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in flight.metadata.items()}
+        meta.update({"hapgs.flight_id": str(flight.id), "hapgs.flight_name": flight.name,
+                     "hapgs.opened_by": flight.opened_by, "hapgs.opened_at": flight.opened_at,
+                     "hapgs.notes": flight.notes})
+        return meta
+
+    def _start_segment(self, flight: FlightRow) -> None:
+        if self._recorder is None:
+            return
+        n = len(flight.recording_files)
+        name = f"flight-{flight.id}.mcap" if n == 0 else f"flight-{flight.id}-{n}.mcap"
+        self._recorder.start_recording(self._dir / name, self._metadata(flight))
+        files = [*flight.recording_files, name]
+        self._db.execute("UPDATE flights SET recording_files_json=? WHERE id=?", (json.dumps(files), flight.id))
+
+    def open(self, operator: Operator, *, name: str, notes: str, metadata: dict[str, Any]) -> FlightRow:
+        with self._db.transaction() as conn:
+            busy = conn.execute("SELECT id FROM flights WHERE state='open'").fetchone()
+            if busy is not None:
+                raise Conflict(f"flight {busy[0]} is open; close it first", code="flight_open", flight_id=int(busy[0]))
+            cursor = conn.execute(
+                "INSERT INTO flights (name, notes, metadata_json, state, opened_by, opened_at) VALUES (?,?,?,?,?,?)",
+                (name, notes, json.dumps(metadata, sort_keys=True), "open", operator.name, utc_now()),
+            )
+        flight = self.get(int(cursor.lastrowid))
+        self._start_segment(flight)
+        return self.get(flight.id)
+
+    def resume_after_restart(self) -> FlightRow | None:
+        """Start a new recording segment for a flight left open by a previous process."""
+        flight = self.open_flight()
+        if flight is not None:
+            self._start_segment(flight)
+        return flight
+
+    def close(self, operator: Operator, flight_id: int) -> FlightRow:
+        flight = self.get(flight_id)
+        if flight.state != "open":
+            raise Conflict(f"flight {flight_id} is closed already", allowed=["open"])
+        busy = self._db.query_one(
+            "SELECT id, state FROM runs WHERE flight_id=? AND state IN ('uploading','verified','armed','running')",
+            (flight_id,))
+        if busy is not None:
+            raise Conflict(f"run {busy[0]} of flight {flight_id} is {busy[1]!r}; finish or abort it first",
+                           code="run_active", run_id=int(busy[0]))
+        stats: dict[str, Any] = {}
+        if self._recorder is not None:
+            stats = self._recorder.stop_recording() or {}
+        self._db.execute("UPDATE flights SET state='closed', closed_at=? WHERE id=?", (utc_now(), flight_id))
+        return self.get(flight_id)
+
+    def recording_path(self, flight_id: int) -> Path:
+        """The (first) recording file of a closed flight."""
+        flight = self.get(flight_id)
+        if flight.state == "open":
+            raise Conflict(f"flight {flight_id} is still open; close it to download its recording", allowed=["closed"])
+        paths = [self._dir / f for f in flight.recording_files if (self._dir / f).exists()]
+        if not paths:
+            raise NotFound(f"flight {flight_id} has no recording (the service ran without a vehicle)",
+                           field="path.flight_id")
+        return paths[0]
+
+    def public(self, flight: FlightRow) -> dict[str, Any]:
+        sizes = [(self._dir / f).stat().st_size for f in flight.recording_files if (self._dir / f).exists()]
+        return {
+            "id": flight.id, "name": flight.name, "notes": flight.notes, "metadata": flight.metadata,
+            "state": flight.state, "opened_by": flight.opened_by, "opened_at": flight.opened_at,
+            "closed_at": flight.closed_at,
+            "recording": {"file": flight.recording_files[0] if flight.recording_files else None,
+                          "files": flight.recording_files, "size_bytes": int(sum(sizes)), "messages": None},
+        }

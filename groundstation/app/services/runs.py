@@ -1,0 +1,206 @@
+"""Runs: one manoeuvre flown once, as a state machine persisted in SQLite.
+
+::
+
+    planned → uploading → verified → armed → running → completed
+    any non-terminal ──abort──→ aborted ;  any non-terminal ──error──→ failed
+
+Every transition is a compare-and-set in one transaction (so an abort racing an upload
+wins cleanly) and is written to ``run_history`` and the audit log.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from ..core.errors import Conflict, InvalidInput, NotFound
+from ..db import Database, utc_now
+from ..models import Operator, RunRow
+from .audit import AuditLog
+from .cards import CardService
+from .catalogue import CatalogueService
+
+__all__ = ["RunService", "TRANSITIONS", "TERMINAL", "ACTIVE", "RESTART_REASON"]
+
+logger = logging.getLogger(__name__)
+
+TRANSITIONS: dict[str, frozenset[str]] = {
+    "planned": frozenset({"uploading", "aborted", "failed"}),
+    "uploading": frozenset({"verified", "aborted", "failed"}),
+    "verified": frozenset({"armed", "aborted", "failed"}),
+    "armed": frozenset({"running", "aborted", "failed"}),
+    "running": frozenset({"completed", "aborted", "failed"}),
+    "completed": frozenset(),
+    "aborted": frozenset(),
+    "failed": frozenset(),
+}
+TERMINAL = frozenset(s for s, nxt in TRANSITIONS.items() if not nxt)
+#: States in which the vehicle holds (or is receiving) this run's table.
+ACTIVE = frozenset({"uploading", "verified", "armed", "running"})
+RESTART_REASON = "interrupted by service restart"
+
+
+def allowed_from(target: str) -> list[str]:
+    """States from which ``target`` may be reached."""
+    return [s for s, nxt in TRANSITIONS.items() if target in nxt]
+
+
+class RunService:
+    """Create runs and move them through their states."""
+
+    def __init__(self, db: Database, catalogue: CatalogueService, cards: CardService, audit: AuditLog) -> None:
+        self._db = db
+        self._catalogue = catalogue
+        self._cards = cards
+        self._audit = audit
+        self.listeners: list[Callable[[RunRow], None]] = []
+
+    # -- reading ---------------------------------------------------------------------------
+    def get(self, run_id: int, *, field: str = "path.run_id") -> RunRow:
+        row = self._db.query_one("SELECT * FROM runs WHERE id=?", (run_id,))
+        if row is None:
+            raise NotFound(f"no run with id {run_id}", field=field)
+        return RunRow.from_row(row)
+
+    def list(self, *, flight_id: int | None = None, state: str | None = None, limit: int = 100) -> list[RunRow]:
+        sql, params = "SELECT * FROM runs WHERE 1=1", []
+        if flight_id is not None:
+            sql += " AND flight_id=?"
+            params.append(flight_id)
+        if state is not None:
+            sql += " AND state=?"
+            params.append(state)
+        sql += " ORDER BY id DESC LIMIT ?"
+        params.append(limit)
+        return [RunRow.from_row(r) for r in self._db.query(sql, params)]
+
+    def current(self) -> RunRow | None:
+        """The non-terminal run, if any (at most one exists)."""
+        row = self._db.query_one(
+            "SELECT * FROM runs WHERE state NOT IN ('completed','aborted','failed') ORDER BY id DESC LIMIT 1")
+        return None if row is None else RunRow.from_row(row)
+
+    def latest(self) -> RunRow | None:
+        """The current run, else the most recent one."""
+        current = self.current()
+        if current is not None:
+            return current
+        row = self._db.query_one("SELECT * FROM runs ORDER BY id DESC LIMIT 1")
+        return None if row is None else RunRow.from_row(row)
+
+    def history(self, run_id: int) -> list[dict[str, Any]]:
+        return [dict(r) for r in self._db.query(
+            "SELECT state, at, by, reason FROM run_history WHERE run_id=? ORDER BY id", (run_id,))]
+
+    def public(self, run: RunRow) -> dict[str, Any]:
+        return {
+            "id": run.id, "manoeuvre_id": run.manoeuvre_id, "content_hash": run.content_hash,
+            "flight_id": run.flight_id, "card_id": run.card_id, "card_index": run.card_index,
+            "state": run.state, "reason": run.reason, "interrupted": run.interrupted,
+            "created_by": run.created_by, "created_at": run.created_at, "updated_at": run.updated_at,
+            "upload": run.upload, "history": self.history(run.id),
+        }
+
+    # -- writing ---------------------------------------------------------------------------
+    def create(self, operator: Operator, *, manoeuvre_id: str | None, card_id: str | None,
+               card_index: int | None, flight_id: int | None) -> RunRow:
+        """Plan a run of an approved manoeuvre (directly or as a card entry) in an open flight."""
+        if (manoeuvre_id is None) == (card_id is None):
+            raise InvalidInput("give either manoeuvre_id or card_id with card_index", field="body.manoeuvre_id")
+        field = "body.manoeuvre_id"
+        if card_id is not None:
+            if card_index is None:
+                    raise InvalidInput("card_index is required with card_id", field="body.card_index")
+            manoeuvre_id = self._cards.entry(card_id, card_index)
+            field = "body.card_index"
+        assert manoeuvre_id is not None
+        definition = self._catalogue.require_approved(manoeuvre_id, field=field)
+        now = utc_now()
+        with self._db.transaction() as conn:
+            if flight_id is None:
+                row = conn.execute("SELECT id FROM flights WHERE state='open' ORDER BY id DESC LIMIT 1").fetchone()
+                if row is None:
+                    raise Conflict("no flight is open; open a flight first (POST /api/v1/flights)",
+                                   code="no_open_flight", field="body.flight_id")
+                flight_id = int(row[0])
+            else:
+                row = conn.execute("SELECT state FROM flights WHERE id=?", (flight_id,)).fetchone()
+                if row is None:
+                    raise NotFound(f"no flight with id {flight_id}", field="body.flight_id")
+                if row[0] != "open":
+                    raise Conflict(f"flight {flight_id} is closed", code="no_open_flight", field="body.flight_id")
+            busy = conn.execute(
+                "SELECT id, state FROM runs WHERE state NOT IN ('completed','aborted','failed')").fetchone()
+            if busy is not None:
+                raise Conflict(f"run {busy[0]} is still {busy[1]!r}; one entry at a time (finish or abort it)",
+                               code="run_active", run_id=int(busy[0]))
+            cursor = conn.execute(
+                "INSERT INTO runs (manoeuvre_id, content_hash, spec_json, flight_id, card_id, card_index, state, "
+                "created_by, created_at, updated_at) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                (manoeuvre_id, definition.content_hash, json.dumps(definition.spec.to_dict(), sort_keys=True),
+                 flight_id, card_id, card_index, "planned", operator.name, now, now),
+            )
+            run_id = int(cursor.lastrowid)
+            conn.execute("INSERT INTO run_history (run_id, state, at, by, reason) VALUES (?,?,?,?,?)",
+                         (run_id, "planned", now, operator.name, None))
+        run = self.get(run_id)
+        self._notify(run)
+        return run
+
+    def transition(self, run_id: int, target: str, by: Operator | str, *, reason: str | None = None,
+                   expect: str | None = None, upload: dict[str, Any] | None = None,
+                   interrupted: bool = False) -> RunRow:
+        """Move run ``run_id`` to ``target``; :class:`Conflict` ``wrong_state`` if not allowed now.
+
+        ``expect`` additionally requires the current state (for example ``armed`` for start).
+        """
+        who = by.name if isinstance(by, Operator) else by
+        now = utc_now()
+        with self._db.transaction() as conn:
+            row = conn.execute("SELECT state FROM runs WHERE id=?", (run_id,)).fetchone()
+            if row is None:
+                raise NotFound(f"no run with id {run_id}", field="path.run_id")
+            state = row[0]
+            if (expect is not None and state != expect) or target not in TRANSITIONS[state]:
+                allowed = [expect] if expect is not None else allowed_from(target)
+                raise Conflict(f"run {run_id} is {state!r}; {target!r} needs {' or '.join(map(repr, allowed))}",
+                               allowed=allowed, state=state)
+            sets, params = ["state=?", "updated_at=?", "reason=?"], [target, now, reason]
+            if upload is not None:
+                sets.append("upload_json=?")
+                params.append(json.dumps(upload, sort_keys=True))
+            if interrupted:
+                sets.append("interrupted=1")
+            conn.execute(f"UPDATE runs SET {', '.join(sets)} WHERE id=?", (*params, run_id))
+            conn.execute("INSERT INTO run_history (run_id, state, at, by, reason) VALUES (?,?,?,?,?)",
+                         (run_id, target, now, who, reason))
+        self._audit.record(by, f"run.{target}", target=f"run:{run_id}", result="ok", previous=state, reason=reason)
+        run = self.get(run_id)
+        self._notify(run)
+        return run
+
+    def try_transition(self, run_id: int, target: str, by: Operator | str, **kwargs: Any) -> RunRow | None:
+        """Like :meth:`transition` but returns ``None`` instead of raising on a wrong state."""
+        try:
+            return self.transition(run_id, target, by, **kwargs)
+        except Conflict:
+            return None
+
+    def recover_after_restart(self) -> list[RunRow]:
+        """Mark runs that were in flight when the service stopped as failed/interrupted."""
+        out = []
+        for row in self._db.query("SELECT id, state FROM runs WHERE state IN ('uploading','verified','armed','running')"):
+            run = self.try_transition(int(row["id"]), "failed", "system", reason=RESTART_REASON, interrupted=True)
+            if run is not None:
+                out.append(run)
+        return out
+
+    def _notify(self, run: RunRow) -> None:
+        for listener in list(self.listeners):
+            try:
+                listener(run)
+            except Exception:
+                logger.exception("run listener failed")

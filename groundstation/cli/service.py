@@ -1,0 +1,132 @@
+"""``hapgs serve`` and ``hapgs token``: run the ground-station service, manage its tokens."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def _loopback_or_any(host: str) -> str:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if host != "localhost":
+            raise argparse.ArgumentTypeError(f"--host must be an IP address or localhost, got {host!r}") from None
+    return host
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--port must be an integer, got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"--port must be in 0..65535, got {port}")
+    return port
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    serve = subparsers.add_parser("serve", help="run the ground-station service (API, live stream, console)")
+    serve.add_argument("--mavlink", metavar="CONNECTION",
+                       help="vehicle connection (e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, /dev/ttyACM0); "
+                            "default: start the SITL on loopback and connect to it; 'none' = no vehicle")
+    serve.add_argument("--data", type=Path, default=Path("hapgs-data"), metavar="DIR",
+                       help="state (SQLite) and recordings (MCAP) directory (default: ./hapgs-data)")
+    serve.add_argument("--host", type=_loopback_or_any, default="127.0.0.1")
+    serve.add_argument("--port", type=_port, default=8000)
+    serve.add_argument("--cors-origin", action="append", default=[], metavar="ORIGIN",
+                       help="allow this browser origin (repeatable); CORS is closed by default")
+    serve.set_defaults(handler=_serve)
+
+    token = subparsers.add_parser("token", help="manage API bearer tokens")
+    token_sub = token.add_subparsers(dest="token_command", metavar="ACTION")
+    token_sub.required = True
+    create = token_sub.add_parser("create", help="create a token and print it once")
+    create.add_argument("--role", required=True, choices=["viewer", "engineer", "approver", "director"])
+    create.add_argument("--name", required=True, help="the person who holds it (audit log name)")
+    create.add_argument("--data", type=Path, default=Path("hapgs-data"), metavar="DIR")
+    create.set_defaults(handler=_token_create)
+    listing = token_sub.add_parser("list", help="list tokens (never their secrets)")
+    listing.add_argument("--data", type=Path, default=Path("hapgs-data"), metavar="DIR")
+    listing.set_defaults(handler=_token_list)
+    revoke = token_sub.add_parser("revoke", help="revoke a token by its id")
+    revoke.add_argument("token_id", type=int)
+    revoke.add_argument("--data", type=Path, default=Path("hapgs-data"), metavar="DIR")
+    revoke.set_defaults(handler=_token_revoke)
+
+
+def _store(data: Path):
+    from groundstation.app.db import Database
+    from groundstation.app.services.tokens import TokenStore
+
+    db = Database(data / "hapgs.sqlite3")
+    return db, TokenStore(db)
+
+
+def _token_create(args: argparse.Namespace) -> int:
+    db, store = _store(args.data)
+    try:
+        token = store.create(args.name, args.role)
+    finally:
+        db.close()
+    print(token)
+    print(f"# {args.role} token for {args.name!r}; stored hashed in {args.data / 'hapgs.sqlite3'}, shown only now",
+          file=sys.stderr)
+    return 0
+
+
+def _token_list(args: argparse.Namespace) -> int:
+    db, store = _store(args.data)
+    try:
+        for row in store.list():
+            state = f"revoked {row.revoked_at}" if row.revoked_at else "active"
+            print(f"{row.id}\t{row.role}\t{row.name}\t{row.created_at}\t{state}")
+    finally:
+        db.close()
+    return 0
+
+
+def _token_revoke(args: argparse.Namespace) -> int:
+    db, store = _store(args.data)
+    try:
+        store.revoke(args.token_id)
+    finally:
+        db.close()
+    print(f"token {args.token_id} revoked")
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from groundstation.app.core.config import Settings
+    from groundstation.app.main import create_app
+
+    mavlink = args.mavlink
+    if mavlink is None:
+        mode, mavlink = "embedded", None
+    elif mavlink.lower() == "none":
+        mode, mavlink = "off", None
+    else:
+        mode = "connect"
+    settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin))
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = create_app(settings)
+    print(f"hapgs: serving on http://{args.host}:{args.port}/ (API /api/v1, data {args.data}, vehicle {mode}"
+          f"{' ' + mavlink if mavlink else ''})", file=sys.stderr)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info", ws="websockets-sansio"
+                if _has_sansio() else "auto")
+    return 0
+
+
+def _has_sansio() -> bool:
+    try:
+        import uvicorn.protocols.websockets.websockets_sansio_impl  # noqa: F401
+    except ImportError:
+        return False
+    return True
