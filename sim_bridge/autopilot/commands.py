@@ -1,0 +1,138 @@
+"""COMMAND_LONG / COMMAND_INT handling: the player commands and the standard service commands.
+
+Every command gets a COMMAND_ACK. A refused player command also gets a STATUSTEXT (WARNING)
+``HPG: <reason>`` just before the ack and carries the reason code in ``result_param2``.
+A retransmission (``confirmation`` > 0) of the command just answered gets the same ack again
+instead of running twice, so a lost ack cannot turn a START into "already running".
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import TYPE_CHECKING, Any
+
+from sim_bridge.autopilot.player import AbortReason, CommandRefused
+from sim_bridge.autopilot.table import Reason, TableLimits, TableRejected, parse_and_verify
+from telemetry.ftp import ftp_crc32
+from telemetry.mavlink import mavlink
+
+if TYPE_CHECKING:
+    from sim_bridge.autopilot.vehicle import VehicleCore
+
+__all__ = ["CommandHandler", "CMD_LOAD", "CMD_ARM", "CMD_START", "CMD_ABORT", "table_path", "hash_prefix_words"]
+
+CMD_LOAD = mavlink.MAV_CMD_USER_1
+CMD_ARM = mavlink.MAV_CMD_USER_2
+CMD_START = mavlink.MAV_CMD_USER_3
+CMD_ABORT = mavlink.MAV_CMD_USER_4
+_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 release
+_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+
+
+def table_path(slot: int) -> str:
+    """FTP path of table ``slot`` (0 → ``/hapgs/manoeuvre.csv``, k → ``/hapgs/manoeuvre_k.csv``)."""
+    return "/hapgs/manoeuvre.csv" if slot == 0 else f"/hapgs/manoeuvre_{slot}.csv"
+
+
+def hash_prefix_words(content_hash: str) -> tuple[int, int, int, int]:
+    """First 8 bytes of ``sha256:<hex>`` as four big-endian 16-bit integers (LOAD p3..p6)."""
+    raw = bytes.fromhex(content_hash.removeprefix("sha256:")[:16])
+    return struct.unpack(">4H", raw)
+
+
+class _Ack(Exception):
+    def __init__(self, result: int, reason: int = 0, text: str = "") -> None:
+        super().__init__(text)
+        self.result, self.reason, self.text = result, reason, text
+
+
+class CommandHandler:
+    """Executes commands against a :class:`VehicleCore`."""
+
+    def __init__(self, vehicle: "VehicleCore") -> None:
+        self.vehicle = vehicle
+        self._last: tuple[tuple[int, int, int], Any] | None = None
+
+    def autopilot_version(self) -> Any:
+        """AUTOPILOT_VERSION: capabilities MAVLINK2 | FTP | PARAM_ENCODE_C_CAST | COMMAND_INT."""
+        return mavlink.MAVLink_autopilot_version_message(
+            _CAPABILITIES, _VERSION, _VERSION, 0, 0, list(b"hapgs\0\0\0"), [0] * 8, [0] * 8, 0, 0,
+            0x48415047, [0] * 18)
+
+    def handle(self, msg: Any, params: tuple[float, ...]) -> None:
+        """Execute one COMMAND_LONG/COMMAND_INT and send its COMMAND_ACK."""
+        source = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command)
+        if getattr(msg, "confirmation", 0) > 0 and self._last is not None and self._last[0] == source:
+            self.vehicle.counters["command_retries"] += 1
+            self.vehicle.send(self._last[1])
+            return
+        try:
+            self._run(msg.command, params)
+            result, reason = mavlink.MAV_RESULT_ACCEPTED, 0
+        except _Ack as ack:
+            result, reason = ack.result, ack.reason
+            if ack.text:
+                self.vehicle.status_text(ack.text, severity="warning")
+        ack_msg = mavlink.MAVLink_command_ack_message(msg.command, result, 0, reason,
+                                                      msg.get_srcSystem(), msg.get_srcComponent())
+        self._last = (source, ack_msg)
+        self.vehicle.send(ack_msg)
+
+    def _run(self, command: int, p: tuple[float, ...]) -> None:
+        v = self.vehicle
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not v.set_message_interval(int(p[0]), p[1]):
+                raise _Ack(mavlink.MAV_RESULT_DENIED, Reason.UNKNOWN_COMMAND)
+        elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            if not v.emit(int(p[0])):
+                raise _Ack(mavlink.MAV_RESULT_DENIED, Reason.UNKNOWN_COMMAND)
+        elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            v.send(self.autopilot_version())
+        elif command == CMD_LOAD:
+            self._load(p)
+        elif command in (CMD_ARM, CMD_START):
+            try:
+                if command == CMD_ARM:
+                    v.player.arm(p[0] >= 0.5)
+                else:
+                    v.player.start(envelope_ok=v.envelope_reason() == AbortReason.NONE)
+            except CommandRefused as exc:
+                raise _Ack(mavlink.MAV_RESULT_DENIED, exc.reason, str(exc)) from exc
+            finally:
+                v._flush_transitions()  # noqa: SLF001 - report the new state before the ack
+        elif command == CMD_ABORT:
+            v.abort(AbortReason.GROUND_COMMAND)
+        else:
+            raise _Ack(mavlink.MAV_RESULT_UNSUPPORTED, Reason.UNKNOWN_COMMAND)
+
+    def _load(self, p: tuple[float, ...]) -> None:
+        v = self.vehicle
+        if v.player.state.name == "RUNNING":
+            raise _Ack(mavlink.MAV_RESULT_DENIED, Reason.RUNNING, "a manoeuvre is running")
+        slot = int(p[6])
+        path = table_path(slot)
+        try:
+            try:
+                data = v.vfs.read(path)
+            except OSError:
+                raise TableRejected(Reason.NO_FILE, f"no table at {path}") from None
+            claimed_crc = ((int(p[0]) & 0xFFFF) << 16) | (int(p[1]) & 0xFFFF)
+            actual_crc = ftp_crc32(data)
+            limits = TableLimits(v.params["HPG_LOOP_HZ"], v.params["HPG_RATE_LIM"], v.params["HPG_LIM_STAB"],
+                                 v.params["HPG_LIM_AIL"], v.params["HPG_LIM_RUD"], int(v.params["HPG_TBL_MAXB"]))
+            if len(data) > limits.max_bytes:
+                raise TableRejected(Reason.TOO_LARGE, f"table {len(data)} B > HPG_TBL_MAXB {limits.max_bytes} B")
+            if claimed_crc != actual_crc:
+                raise TableRejected(Reason.CRC_MISMATCH, f"crc 0x{actual_crc:08x} != sent 0x{claimed_crc:08x}")
+            table = parse_and_verify(data, limits)
+            claimed_prefix = tuple(int(x) & 0xFFFF for x in p[2:6])
+            if hash_prefix_words(table.content_hash) != claimed_prefix:
+                raise TableRejected(Reason.CONTENT_HASH_MISMATCH,
+                                    f"content hash {table.content_hash[7:23]} not the approved one")
+        except TableRejected as exc:
+            v.player.reject()
+            v._flush_transitions()  # noqa: SLF001
+            raise _Ack(mavlink.MAV_RESULT_DENIED, exc.reason, str(exc)) from exc
+        v.player.load(table, actual_crc)
+        v._flush_transitions()  # noqa: SLF001

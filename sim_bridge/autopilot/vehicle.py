@@ -1,0 +1,374 @@
+"""The vehicle core: a state machine over MAVLink bytes, driven by simulated time.
+
+:class:`VehicleCore` consumes received bytes (:meth:`VehicleCore.receive`), advances one
+control-loop period per :meth:`VehicleCore.step`, and collects the frames to send
+(:meth:`VehicleCore.take_output`). It never touches a socket or a clock: the transports and
+the runner (``sim_bridge.autopilot.runner``) do, so the same code runs in real time and in
+lockstep. Bad input is counted in :attr:`VehicleCore.counters` and skipped, never raised.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from sim_bridge.api import AircraftState, Simulator, SurfaceCommand
+from sim_bridge.autopilot.commands import CommandHandler
+from sim_bridge.autopilot.ftp_server import FtpServer
+from sim_bridge.autopilot.messages import TelemetryBuilder, channel_map_json
+from sim_bridge.autopilot.params import ParameterError, ParameterTable
+from sim_bridge.autopilot.player import AbortReason, FlightMode, Player, PlayerState
+from sim_bridge.autopilot.vfs import VirtualFilesystem
+from telemetry.ftp import FtpPayload
+from telemetry.mavlink import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, mavlink, new_codec
+
+__all__ = ["VehicleCore", "CHANNEL_MAP_PATH", "DEFAULT_RATES_HZ"]
+
+log = logging.getLogger(__name__)
+
+CHANNEL_MAP_PATH = "/hapgs/channel_map.json"
+
+#: Default stream rates (Hz) of docs/protocol.md, by message id.
+DEFAULT_RATES_HZ: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 100.0,
+    mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: 20.0,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 50.0,
+    mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 100.0,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: 10.0,
+}
+_STATUS_SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "warning": mavlink.MAV_SEVERITY_WARNING}
+
+
+def _rx_error_kind(reason: str) -> str:
+    text = reason.lower()
+    if "prefix" in text:
+        return "rx_garbage"
+    if "crc" in text:
+        return "rx_bad_crc"
+    return "rx_bad_frame"
+
+
+class VehicleCore:
+    """MAVLink autopilot emulator around a :class:`~sim_bridge.api.Simulator`.
+
+    Parameters
+    ----------
+    sim : Simulator
+        The aircraft; reset on construction. Its ``dt_s`` is the control-loop period.
+    recovery : callable, optional
+        ``recovery(state) -> SurfaceCommand`` used in HOLD; default: ``sim_bridge.model.RecoveryController``.
+    link_clock_s : callable, optional
+        Clock (seconds) for the GCS-heartbeat timeout; default: simulated time. The real-time
+        runner passes a wall clock so ``--speedup`` does not shorten the timeout.
+    system_id, component_id : int
+        Our MAVLink ids.
+
+    Attributes
+    ----------
+    counters : collections.Counter
+        ``rx_frames``, ``rx_garbage``, ``rx_bad_crc``, ``rx_bad_frame``, ``rx_unknown_id``,
+        ``rx_other_target``, ``tx_frames``, ``gcs_heartbeats``.
+    """
+
+    def __init__(self, sim: Simulator, *, recovery: Callable[[AircraftState], SurfaceCommand] | None = None,
+                 link_clock_s: Callable[[], float] | None = None, system_id: int = VEHICLE_SYSTEM_ID,
+                 component_id: int = VEHICLE_COMPONENT_ID) -> None:
+        self.sim = sim
+        self.dt_s = float(sim.dt_s)
+        self.system_id, self.component_id = system_id, component_id
+        self.aircraft = sim.reset()
+        self.params = ParameterTable()
+        self.vfs = VirtualFilesystem()
+        self.vfs.mkdir("/hapgs")
+        arrays = list(sim.channel_map())
+        self.vfs.write_file(CHANNEL_MAP_PATH, json.dumps(channel_map_json(arrays), indent=1).encode(), protected=True)
+        self.ftp = FtpServer(self.vfs)
+        self.builder = TelemetryBuilder(arrays)
+        self.player = Player(recovery or _default_recovery(sim), dt_s=self.dt_s)
+        self.commands = CommandHandler(self)
+        self.counters: Counter[str] = Counter()
+        self.tick = 0
+        self.command = SurfaceCommand()
+        self._link_clock = link_clock_s or (lambda: self.aircraft.t_s)
+        self._last_gcs_heartbeat_s: float | None = None
+        self._codec = new_codec(system_id, component_id)
+        self._parsers: dict[object, Any] = {}
+        self._out: list[bytes] = []
+        self._interval_us: dict[int, int] = {k: int(round(1e6 / v)) for k, v in DEFAULT_RATES_HZ.items()}
+        self._next_due_us: dict[int, int] = dict.fromkeys(self._interval_us, 0)
+        self._last_player_report: tuple[int, int] | None = None
+
+    # -- time -----------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Simulated vehicle time since boot, seconds."""
+        return self.tick * self.dt_s
+
+    # -- output ---------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        """Pack ``msg`` with our ids and queue it for the transports."""
+        frame = msg.pack(self._codec)
+        self._codec.seq = (self._codec.seq + 1) % 256
+        self._out.append(bytes(frame))
+        self.counters["tx_frames"] += 1
+
+    def take_output(self) -> list[bytes]:
+        """Frames queued since the last call (one MAVLink frame per item)."""
+        out, self._out = self._out, []
+        return out
+
+    def status_text(self, text: str, *, severity: str = "info") -> None:
+        """Send STATUSTEXT ``HPG: <text>`` (≤ 50 chars; longer texts are cut)."""
+        line = f"HPG: {text}"
+        log.info(line) if severity == "info" else log.warning(line)
+        self.send(mavlink.MAVLink_statustext_message(_STATUS_SEVERITY[severity], line[:50].encode("utf-8", "replace")))
+
+    # -- input ----------------------------------------------------------------------------
+    def receive(self, data: bytes, *, peer: object = None) -> None:
+        """Consume bytes that arrived from ``peer`` (one parser per peer keeps streams apart)."""
+        parser = self._parsers.get(peer)
+        if parser is None:
+            parser = self._parsers[peer] = new_codec(self.system_id, self.component_id)
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception as exc:  # noqa: BLE001 - a parser bug must not take the vehicle down
+            self.counters["rx_bad_frame"] += 1
+            log.warning("MAVLink parse failure from %s: %s", peer, exc)
+            parser.buf, parser.buf_index = bytearray(), 0
+            return
+        for msg in messages:
+            self._dispatch(msg)
+
+    def _dispatch(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.counters[_rx_error_kind(str(getattr(msg, "reason", "")))] += 1
+            return
+        if kind.startswith("UNKNOWN_"):
+            self.counters["rx_unknown_id"] += 1
+            return
+        self.counters["rx_frames"] += 1
+        if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
+            return  # our own echo
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        if target_system not in (0, self.system_id) or target_component not in (0, self.component_id):
+            self.counters["rx_other_target"] += 1
+            return
+        handler = self._handlers.get(kind)
+        if handler is None:
+            self.counters["rx_ignored"] += 1
+            return
+        try:
+            handler(self, msg)
+        except Exception:  # noqa: BLE001 - count and continue: bad input never crashes the vehicle
+            self.counters["rx_handler_error"] += 1
+            log.exception("handling %s failed", kind)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.type == mavlink.MAV_TYPE_GCS:
+            self.counters["gcs_heartbeats"] += 1
+            self._last_gcs_heartbeat_s = self._link_clock()
+
+    def _on_ftp(self, msg: Any) -> None:
+        try:
+            request = FtpPayload.unpack(msg.payload)
+        except ValueError:
+            self.counters["rx_bad_frame"] += 1
+            return
+        for reply in self.ftp.handle(request, client=(msg.get_srcSystem(), msg.get_srcComponent())):
+            self.send(mavlink.MAVLink_file_transfer_protocol_message(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), reply.pack()))
+
+    def _on_timesync(self, msg: Any) -> None:
+        if msg.tc1 == 0:
+            self.send(mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+
+    def _param_value(self, name: str) -> None:
+        self.send(mavlink.MAVLink_param_value_message(
+            name.encode("ascii"), self.params[name], mavlink.MAV_PARAM_TYPE_REAL32, len(self.params),
+            self.params.index(name)))
+
+    def _on_param_request_list(self, msg: Any) -> None:
+        for name in self.params:
+            self._param_value(name)
+
+    def _on_param_request_read(self, msg: Any) -> None:
+        try:
+            name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else self.params.spec(msg.param_id).name
+        except (IndexError, ParameterError) as exc:
+            self.status_text(f"param read refused: {exc}", severity="warning")
+            return
+        self._param_value(name)
+
+    def _on_param_set(self, msg: Any) -> None:
+        name = str(msg.param_id)
+        try:
+            self.params.set(name, float(msg.param_value))
+        except ParameterError as exc:
+            self.status_text(str(exc), severity="warning")
+            if name not in self.params:
+                return
+        self._param_value(name)
+
+    def _on_command_long(self, msg: Any) -> None:
+        self.commands.handle(msg, (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7))
+
+    def _on_command_int(self, msg: Any) -> None:
+        self.commands.handle(msg, (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z))
+
+    _handlers: dict[str, Callable[["VehicleCore", Any], None]] = {
+        "HEARTBEAT": _on_heartbeat,
+        "FILE_TRANSFER_PROTOCOL": _on_ftp,
+        "TIMESYNC": _on_timesync,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_SET": _on_param_set,
+        "COMMAND_LONG": _on_command_long,
+        "COMMAND_INT": _on_command_int,
+    }
+
+    # -- streams --------------------------------------------------------------------------
+    def set_message_interval(self, message_id: int, interval_us: float) -> bool:
+        """SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default; False if unknown."""
+        if message_id not in DEFAULT_RATES_HZ:
+            return False
+        if interval_us < 0:
+            self._interval_us[message_id] = -1
+        elif interval_us == 0:
+            self._interval_us[message_id] = int(round(1e6 / DEFAULT_RATES_HZ[message_id]))
+        else:
+            self._interval_us[message_id] = max(int(interval_us), int(round(self.dt_s * 1e6)))
+        self._next_due_us[message_id] = int(round(self.t_s * 1e6))
+        return True
+
+    def message_interval_us(self, message_id: int) -> int:
+        """Current interval of a stream, µs (-1 disabled)."""
+        return self._interval_us.get(message_id, -1)
+
+    def emit(self, message_id: int) -> bool:
+        """Send one instance of ``message_id`` now (REQUEST_MESSAGE); False if not available."""
+        if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send(self.commands.autopilot_version())
+            return True
+        if message_id not in DEFAULT_RATES_HZ:
+            return False
+        self._emit_stream(message_id, self.sim.sensors())
+        return True
+
+    def _emit_stream(self, message_id: int, sensors: Any) -> None:
+        s, b = self.aircraft, self.builder
+        if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            self.send(self.heartbeat())
+        elif message_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            bad = sum(self.counters[k] for k in ("rx_garbage", "rx_bad_crc", "rx_bad_frame", "rx_unknown_id"))
+            self.send(b.sys_status(bad))
+        elif message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            self.send(b.attitude(s, sensors))
+        elif message_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            self.send(b.global_position(s))
+        elif message_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+            self.send(b.vfr_hud(s, sensors))
+        elif message_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
+            self.send(b.highres_imu(s, sensors))
+        elif message_id == mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE:
+            self.send(b.scaled_pressure(s, sensors))
+        elif message_id == mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            self.send(b.servo_output(s, self.surface_limits_deg()))
+        elif message_id == mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
+            for msg in b.debug_arrays(s, sensors, self.command):
+                self.send(msg)
+        elif message_id == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT:
+            self._player_report()
+
+    def heartbeat(self) -> Any:
+        """Our HEARTBEAT (fixed wing, custom_mode = flight mode)."""
+        base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, base,
+                                                 int(self.player.mode), mavlink.MAV_STATE_ACTIVE, 3)
+
+    def _player_report(self) -> None:
+        p, s, b = self.player, self.aircraft, self.builder
+        for name, value in (("PLY_STATE", int(p.state)), ("PLY_IDX", p.index), ("PLY_CRC", p.table_crc),
+                            ("PLY_ABRT", int(p.abort_reason))):
+            self.send(b.named_int(s, name, value))
+        self._last_player_report = (int(p.state), int(p.mode))
+
+    def surface_limits_deg(self) -> tuple[float, float, float]:
+        """Position limits about trim (stabiliser, aileron, rudder), degrees."""
+        return self.params["HPG_LIM_STAB"], self.params["HPG_LIM_AIL"], self.params["HPG_LIM_RUD"]
+
+    # -- control loop ---------------------------------------------------------------------
+    def envelope_reason(self) -> AbortReason:
+        """NEAR_VS / NEAR_VNE when V_TAS is within HPG_OUT_MARG of V_S / V_NE, else NONE."""
+        v, margin = self.aircraft.v_tas_m_s, self.params["HPG_OUT_MARG"]
+        if v <= self.params["HPG_VS"] + margin:
+            return AbortReason.NEAR_VS
+        if v >= self.params["HPG_VNE"] - margin:
+            return AbortReason.NEAR_VNE
+        return AbortReason.NONE
+
+    def gcs_lost(self) -> bool:
+        """True when a GCS heartbeat was heard once and none for longer than HPG_GCS_TMO."""
+        last = self._last_gcs_heartbeat_s
+        return last is not None and self._link_clock() - last > self.params["HPG_GCS_TMO"]
+
+    def abort(self, reason: AbortReason) -> bool:
+        """Abort (ground command or onboard safety); reports the change at once."""
+        aborted = self.player.abort(reason)
+        self._flush_transitions()
+        return aborted
+
+    def step(self) -> AircraftState:
+        """Run one control-loop period: safety, player, model step, due telemetry."""
+        if self.player.state in (PlayerState.RUNNING, PlayerState.ARMED):
+            if self.gcs_lost():
+                self.abort(AbortReason.GCS_HEARTBEAT_LOST)
+                self.status_text("abort: GCS heartbeat lost", severity="warning")
+            elif self.player.state == PlayerState.RUNNING and (reason := self.envelope_reason()) != AbortReason.NONE:
+                self.abort(reason)
+                self.status_text(f"abort: V_TAS {self.aircraft.v_tas_m_s:.2f} m/s {reason.name}", severity="warning")
+        self.command = self.player.tick(self.aircraft, rate_limit_deg_s=self.params["HPG_RATE_LIM"])
+        self.aircraft = self.sim.step(self.command)
+        self.tick += 1
+        self._flush_transitions()
+        self._telemetry()
+        return self.aircraft
+
+    def _flush_transitions(self) -> None:
+        texts = self.player.pop_transitions()
+        for text in texts:
+            self.status_text(text)
+        if texts or self._last_player_report not in (None, (int(self.player.state), int(self.player.mode))):
+            self._player_report()
+
+    def _telemetry(self) -> None:
+        now_us = int(round(self.t_s * 1e6))
+        sensors = None
+        for message_id, interval in self._interval_us.items():
+            if interval < 0 or now_us < self._next_due_us[message_id]:
+                continue
+            due = self._next_due_us[message_id] + interval
+            self._next_due_us[message_id] = due if due > now_us else now_us + interval
+            if sensors is None:
+                sensors = self.sim.sensors()
+            self._emit_stream(message_id, sensors)
+
+
+def _default_recovery(sim: Simulator) -> Callable[[AircraftState], SurfaceCommand]:
+    try:
+        from sim_bridge.model import RecoveryController  # noqa: PLC0415 - the model package is optional here
+    except ImportError:
+        log.warning("sim_bridge.model.RecoveryController unavailable: HOLD keeps the surfaces at trim")
+        return lambda state: SurfaceCommand()
+    controller = RecoveryController()
+    return controller if callable(controller) else controller.update
