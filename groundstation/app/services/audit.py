@@ -38,6 +38,7 @@ class AuditLog:
         self,
         actor: Operator | str,
         action: str,
+        /,
         *,
         target: str | None = None,
         result: str = "ok",
