@@ -16,7 +16,7 @@ Error tree::
 
 from __future__ import annotations
 
-from ._catalogue import Approval, Catalogue, CatalogueEntry, load_catalogue, make_approval
+from ._catalogue import Approval, Catalogue, CatalogueEntry, catalogue_to_toml, load_catalogue, make_approval
 from ._design import LimiterReport, Manoeuvre, Signal, design
 from ._errors import ManoeuvreDefinitionError, TableFormatError, UnknownManoeuvreError
 from ._properties import DEFAULT_BANDS_HZ, SignalProperties, excitation_spectrum, signal_properties
@@ -82,6 +82,7 @@ __all__ = [
     "Catalogue",
     "load_catalogue",
     "make_approval",
+    "catalogue_to_toml",
     # signal primitives
     "FLIGHT_TEST_C1",
     "FLIGHT_TEST_C2",

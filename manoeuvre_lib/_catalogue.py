@@ -11,7 +11,7 @@ The catalogue is a TOML file, by default ``manoeuvre_lib/catalogue.toml``::
     ...
     [manoeuvre.approval]
     approved_by = "..."
-    approved_at = "2026-12-13T04:30:00Z"
+    approved_at = "2026-12-13T04:00:00Z"
     basis = "..."
     content_hash = "sha256:..."
 
@@ -36,7 +36,7 @@ from typing import Any
 from ._errors import ManoeuvreDefinitionError, UnknownManoeuvreError
 from ._spec import ManoeuvreSpec
 
-__all__ = ["Approval", "CatalogueEntry", "Catalogue", "load_catalogue", "make_approval"]
+__all__ = ["Approval", "CatalogueEntry", "Catalogue", "load_catalogue", "make_approval", "catalogue_to_toml"]
 
 _HASH_RE = re.compile(r"^sha256:[0-9a-f]{64}$")
 _APPROVAL_FIELDS = ("approved_by", "approved_at", "basis", "content_hash")
@@ -126,13 +126,14 @@ class Catalogue(Mapping[str, CatalogueEntry]):
         ``sha256:...`` over the version, every definition and every approval, in order.
     """
 
-    def __init__(self, entries: list[CatalogueEntry], *, version: str) -> None:
+    def __init__(self, entries: list[CatalogueEntry], *, version: str, source: str = "") -> None:
         self._entries: dict[str, CatalogueEntry] = {}
         for entry in entries:
             if entry.spec.id in self._entries:
                 raise ManoeuvreDefinitionError(f"id = {entry.spec.id!r} appears twice in the catalogue", field="id")
             self._entries[entry.spec.id] = entry
         self.version = version
+        self.source = source
         canonical = json.dumps(
             {"version": version, "entries": [e.to_dict() for e in entries]},
             sort_keys=True, separators=(",", ":"),
@@ -207,7 +208,49 @@ def _parse(data: bytes, source: str) -> Catalogue:
                 raise ManoeuvreDefinitionError(f"{spec.id}: approval must be a table", field="approval")
             approval = Approval.from_dict(approval_data, where=f"{spec.id}: ")
         entries.append(CatalogueEntry(spec, approval))
-    return Catalogue(entries, version=version)
+    source = header.get("source", "")
+    return Catalogue(entries, version=version, source=source if isinstance(source, str) else "")
+
+
+_FIELD_ORDER = (
+    "id", "label", "surface", "kind", "direction", "amplitude_deg", "rate_limit_deg_s", "pattern",
+    "base_duration_s", "step_factors", "frequency_hz", "cycles", "f_start_hz", "f_end_hz",
+    "sweep_duration_s", "sweep_law", "fade_s",
+)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return str(value)
+
+
+def catalogue_to_toml(catalogue: Catalogue, *, header_comment: str = "") -> str:
+    """The TOML text of a catalogue, readable by :func:`load_catalogue` (no I/O).
+
+    Unused fields are left out; each approval follows its definition as
+    ``[manoeuvre.approval]``. Loading the text gives the same ``content_hash``.
+    """
+    lines = [f"# {line}".rstrip() for line in header_comment.splitlines()]
+    if lines:
+        lines.append("")
+    lines += ["[catalogue]", f"version = {_toml_value(catalogue.version)}"]
+    if catalogue.source:
+        lines.append(f"source = {_toml_value(catalogue.source)}")
+    for entry in catalogue.values():
+        data = entry.spec.to_dict()
+        lines += ["", "[[manoeuvre]]"]
+        lines += [f"{key} = {_toml_value(data[key])}" for key in _FIELD_ORDER if data.get(key) not in (None, "")]
+        if entry.approval is not None:
+            lines.append("[manoeuvre.approval]")
+            lines += [f"{key} = {_toml_value(value)}" for key, value in entry.approval.to_dict().items()]
+    return "\n".join(lines) + "\n"
 
 
 def load_catalogue(path: str | os.PathLike[str] | None = None) -> Catalogue:

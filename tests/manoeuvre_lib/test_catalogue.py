@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from pathlib import Path
 from datetime import datetime
 
 import pytest
@@ -194,3 +195,34 @@ def test_missing_catalogue_file(tmp_path):
 def test_approval_dict_round_trip(catalogue):
     approval = catalogue["rud-sweep-left"].approval
     assert Approval.from_dict(approval.to_dict()) == approval
+
+
+def test_catalogue_to_toml_round_trip(tmp_path, catalogue):
+    from manoeuvre_lib import ManoeuvreSpec, catalogue_to_toml
+    from manoeuvre_lib._catalogue import _FIELD_ORDER
+
+    assert set(_FIELD_ORDER) == set(ManoeuvreSpec.__dataclass_fields__)
+    text = catalogue_to_toml(catalogue, header_comment="regenerated")
+    again = load_catalogue(_write(tmp_path, text))
+    assert again.content_hash == catalogue.content_hash
+    assert list(again) == list(catalogue)
+    # the packaged file is exactly what the writer produces (so re-approval tooling is lossless)
+    packaged = (Path(__file__).resolve().parents[2] / "manoeuvre_lib" / "catalogue.toml").read_text()
+    body = packaged[packaged.index("[catalogue]"):]
+    assert catalogue_to_toml(catalogue) == body
+
+
+def test_reapproved_catalogue_written_and_read_back(tmp_path, catalogue):
+    from manoeuvre_lib import Catalogue, catalogue_to_toml
+
+    entries = []
+    for entry in catalogue.values():
+        spec = dataclasses.replace(entry.spec, rate_limit_deg_s=25.0)
+        entries.append(CatalogueEntry(spec, entry.approval))  # old approvals: now void
+    voided = load_catalogue(_write(tmp_path, catalogue_to_toml(Catalogue(entries, version="v2"))))
+    assert voided.approved() == []
+    renewed = Catalogue(
+        [CatalogueEntry(e.spec, make_approval(e.spec, approved_by="TD", basis="re-cleared")) for e in entries],
+        version="v3",
+    )
+    assert len(load_catalogue(_write(tmp_path, catalogue_to_toml(renewed))).approved()) == 20
