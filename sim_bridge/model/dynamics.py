@@ -79,6 +79,7 @@ class Dynamics:
         self.f2_rdot = p.mode2_yaw_gain_m_s2
         self.f2_da = p.mode2_aileron_m_s2
         self.chi1 = p.mode1_lift_weight * 0.9  # wing share of the lift-curve slope
+        self.de_sat = math.radians(p.stab_saturation_deg)
         # Filled by deriv(): auxiliary outputs at the last evaluated point.
         self.aux: tuple[float, ...] = ()
 
@@ -98,6 +99,8 @@ class Dynamics:
         eta1_dd, eta2_dd, eta3_dd, stalled, cl_wing_increment, roll_moment_aero/Ixx) where
         ``f*`` are the specific forces at the c.g. (m/s², body axes).
         """
+        if self.de_sat > 0.0:  # HTP lift rounds off at large deflections (low Re)
+            de = self.de_sat * math.tanh(de / self.de_sat)
         u, v, w, p, q, r, phi, theta, _psi = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]
         e1, e1d, e2, e2d, e3, e3d = x[12], x[13], x[14], x[15], x[16], x[17]
         ua, va, wa = u - ug, v - vg, w - wg

@@ -60,14 +60,15 @@ TABLE6: Mapping[str, tuple[float, float]] = MappingProxyType(
 # range the two columns span.
 CALIBRATION: Mapping[str, float] = MappingProxyType(
     {
-        "a_2_5": 0.4049,  # C_Lq of a tail-dominated aircraft (2 a_t V_H) gives ~0.43
-        "a_4_4": -21.0412,  # roll damping and aileron power together: p ≈ 2 deg/s in the 121
-        "b_4_2": -3.0840,
+        # roll: with the linear pair (b_4_2 = -1.07, a_4_4 = -14.3) the 4.5° / 1 Hz sine gives
+        # 0.3 °/s and the 121 about 1 °/s; section 4.3 reports ≈1 °/s and ≈2 °/s.
+        "b_4_2": -2.6,
+        # dihedral effect and roll due to yaw rate: keep the 121 bank at ≈5° (not 6-7°)
         "a_4_3": -3.9119,
         "a_4_6": 4.1437,
-        "a_5_2": -11.9881,  # speed stability: 13211 keeps V_TAS within ±1 m/s
+        # speed stability M_δ / M_α: 13211 keeps V_TAS within ≈±1 m/s (section 4.2)
+        "a_5_2": -11.9881,
         "b_5_1": -13.5980,
-        "b_2_1": -0.4832,
     }
 )
 
@@ -102,7 +103,7 @@ class AircraftParams:
     v_ne_m_s: float = 14.5  # Table 4
     # --- assumptions: geometry and mass -----------------------------------------------
     alpha_trim_deg: float = 3.0  # fuselage datum AoA at trim (reporting offset only)
-    tail_arm_m: float = 5.0  # HTP aerodynamic centre behind c.g. (sketch, Fig. 1)
+    tail_arm_m: float = 6.5  # HTP aerodynamic centre behind c.g. (sketch, Fig. 1)
     fin_arm_m: float = 5.0  # VTP aerodynamic centre behind c.g.
     fin_height_m: float = 0.9  # VTP centre of pressure above the fuselage axis
     rudder_tau: float = 0.55  # rudder effectiveness dβ/dζ of the fin
@@ -114,7 +115,7 @@ class AircraftParams:
     clmax_margin: float = 1.0  # C_Lmax = clmax_margin * 2 m g / (rho V_S² S)
     cl_drop_post_stall: float = 0.35  # lift lost over 4° beyond the stall angle
     cm_stall: float = -0.08  # pitch break at stall (nose down)
-    cyp: float = 0.0  # filled from a_3_4 in __post_init__
+    stab_saturation_deg: float = 6.0  # HTP lift: δ_eff = s tanh(δ / s); 0 = linear
     # --- assumptions: flexible modes (paper gives shapes, not numbers) -----------------
     mode_freq_hz: tuple[float, float, float] = (1.0, 2.4, 3.3)
     mode_damping: tuple[float, float, float] = (0.08, 0.03, 0.05)
@@ -130,10 +131,10 @@ class AircraftParams:
     lift_cp_frac: float = 0.424  # spanwise centre of pressure, fraction of semi-span
     torsion_arm_m: float = 0.12  # aerodynamic centre ahead of the elastic axis
     cm_aileron_wing: float = -0.25  # section pitching moment per rad of aileron
-    target_root_bending_n_m: float = 3000.0
-    target_root_torsion_n_m: float = 250.0
-    target_fin_bending_n_m: float = 60.0
-    target_htp_bending_n_m: float = 200.0
+    target_root_bending_n_m: float = 1900.0  # ≈ 1 g root moment: sized for n_z = 2
+    target_root_torsion_n_m: float = 200.0
+    target_fin_bending_n_m: float = 120.0
+    target_htp_bending_n_m: float = 250.0
     # --- actuators --------------------------------------------------------------------
     rate_limit_deg_s: float = 30.0
     stab_limit_deg: float = 15.0
