@@ -124,7 +124,10 @@ def _upload(args: argparse.Namespace) -> int:
         match = "match" if report.verified else "MISMATCH"
         print(f"uploaded {args.manoeuvre_id}: {report.size_bytes} bytes to {report.remote_path} "
               f"in {report.duration_s:.2f} s")
-        print(f"  CRC32 sent 0x{report.crc32:08x}, vehicle 0x{report.remote_crc32:08x}: {match}")
+        algorithm = {"zlib": "zlib CRC-32", "raw": "CRC-32 init 0, no final xor (PX4/ArduPilot/MAVSDK)"}.get(
+            report.crc_algorithm or "", "no known variant")
+        print(f"  CRC32 of the sent file 0x{report.crc32:08x} (zlib), vehicle CalcFileCRC32 "
+              f"0x{report.remote_crc32:08x}: {match} ({algorithm})")
         print(f"  content_hash {report.content_hash} (approved definition)")
         print(f"  table_sha256 {report.table_sha256}")
         if player is not None:

@@ -141,9 +141,19 @@ class EnvelopeMonitor:
         self.callback_errors = 0
         #: Status that triggered the last ``on_abort`` call.
         self.abort_status: EnvelopeStatus | None = None
+        self._seed_heartbeat(link)
         self._unsubscribe = link.subscribe(self._on_message, types=ENVELOPE_MESSAGE_TYPES)
         self._thread = threading.Thread(target=self._run_timer, name="envelope-monitor", daemon=True)
         self._thread.start()
+
+    def _seed_heartbeat(self, link: Any) -> None:
+        """Start from the link's last vehicle heartbeat, if it keeps one (MavlinkLink.last)."""
+        last = getattr(link, "last", None)
+        received = last("HEARTBEAT") if callable(last) else None
+        if received is None or received.msg.get_srcSystem() != self._target_system:
+            return
+        age_s = max(0.0, (time.time_ns() - received.recv_time_ns) / 1e9)
+        self._watch.note_heartbeat(self._clock() - age_s)
 
     # -- control ------------------------------------------------------------------------
     def arm(self) -> None:

@@ -16,7 +16,7 @@ See docs/protocol.md for the MAVLink contract and docs/envelope.md for the abort
 from .checks import CheckResult, failed_checks, prestart_checks
 from .client import (
     CMD_ABORT, CMD_ARM, CMD_START, CMD_VERIFY, MODE_NAMES, PLAYER_STATES, AbortHandle, UploadReport,
-    VehicleClient, VehicleSnapshot,
+    VehicleClient, VehicleSnapshot, ftp_crc32_variants,
 )
 from .errors import REASON_TEXT, CommandRefused, LinkLost, TableFileError, VehicleError
 from .table_file import TableFileInfo, content_hash_words, default_remote_path, inspect_table_file
@@ -25,5 +25,5 @@ __all__ = [
     "AbortHandle", "CMD_ABORT", "CMD_ARM", "CMD_START", "CMD_VERIFY", "CheckResult", "CommandRefused",
     "LinkLost", "MODE_NAMES", "PLAYER_STATES", "REASON_TEXT", "TableFileError", "TableFileInfo",
     "UploadReport", "VehicleClient", "VehicleError", "VehicleSnapshot", "content_hash_words",
-    "default_remote_path", "failed_checks", "inspect_table_file", "prestart_checks",
+    "default_remote_path", "failed_checks", "ftp_crc32_variants", "inspect_table_file", "prestart_checks",
 ]

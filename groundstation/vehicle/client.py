@@ -29,7 +29,7 @@ from .errors import REASON_TEXT, CommandRefused, LinkLost, VehicleError
 from .table_file import content_hash_words, default_remote_path, inspect_table_file
 
 __all__ = [
-    "VehicleClient", "UploadReport", "VehicleSnapshot", "AbortHandle",
+    "VehicleClient", "UploadReport", "ftp_crc32_variants", "VehicleSnapshot", "AbortHandle",
     "CMD_VERIFY", "CMD_ARM", "CMD_START", "CMD_ABORT", "PLAYER_STATES", "MODE_NAMES",
 ]
 
@@ -67,6 +67,23 @@ class UploadReport:
     verified: bool
     manoeuvre_id: str | None = None
     duration_s: float = 0.0
+    crc_algorithm: str | None = None
+
+
+def ftp_crc32_variants(data: bytes) -> dict[str, int]:
+    """The CRC32 of ``data`` as MAVLink FTP servers compute it for CalcFileCRC32.
+
+    ``zlib``: the standard CRC-32 (``zlib.crc32``), used by the hapgs SITL (docs/protocol.md).
+    ``raw``: the same polynomial started at 0 with no final inversion, which is what PX4
+    (``crc32part``), ArduPilot (``crc_crc32``) and MAVSDK's FTP server return.
+    Both are 32-bit CRCs of the whole file, so a match with either verifies the bytes.
+
+    >>> ftp_crc32_variants(b"hello")
+    {'zlib': 907060870, 'raw': 4029829531}
+    """
+    standard = zlib.crc32(data) & 0xFFFFFFFF
+    raw = zlib.crc32(data, 0xFFFFFFFF) ^ 0xFFFFFFFF
+    return {"zlib": standard, "raw": raw}
 
 
 @dataclass(frozen=True)
@@ -421,7 +438,8 @@ class VehicleClient:
         Returns
         -------
         UploadReport
-            ``verified`` is true only when the remote CRC32 equals ours.
+            ``verified`` is true only when the remote CRC32 equals ours (``crc32``, zlib, is what
+            VERIFY sends; ``crc_algorithm`` says which of :func:`ftp_crc32_variants` matched).
         """
         from telemetry.ftp import FtpClient, FtpError, FtpTimeout
 
@@ -442,9 +460,11 @@ class VehicleClient:
         finally:
             if own:
                 client.close()
-        local_crc = zlib.crc32(data) & 0xFFFFFFFF
+        variants = ftp_crc32_variants(data)
+        local_crc = variants["zlib"]
+        algorithm = next((name for name, value in variants.items() if value == remote_crc), None)
         report = UploadReport(path, len(data), local_crc, remote_crc, info.content_hash, info.table_sha256,
-                              remote_crc == local_crc, info.manoeuvre_id, time.monotonic() - t0)
+                              algorithm is not None, info.manoeuvre_id, time.monotonic() - t0, algorithm)
         self._emit("upload", remote_path=path, size_bytes=len(data), crc32=local_crc, remote_crc32=remote_crc,
                    content_hash=info.content_hash, table_sha256=info.table_sha256, verified=report.verified,
                    manoeuvre_id=info.manoeuvre_id)
