@@ -48,10 +48,12 @@ class Api:
         return {"Authorization": f"Bearer {self.tokens[who]}"}
 
     def get(self, path: str, who: str = "viewer", **kw):
-        return self.client.get("/api/v1" + path, headers=self.h(who), **kw)
+        headers = {**self.h(who), **kw.pop("headers", {})}
+        return self.client.get("/api/v1" + path, headers=headers, **kw)
 
     def post(self, path: str, who: str = "director", **kw):
-        return self.client.post("/api/v1" + path, headers=self.h(who), **kw)
+        headers = {**self.h(who), **kw.pop("headers", {})}
+        return self.client.post("/api/v1" + path, headers=headers, **kw)
 
 
 @pytest.fixture
