@@ -9,8 +9,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ManoeuvreDefinitionError
+from ._oscillation import _fade
 from ._signals import (
-    _fade,
     centred_ramp_limit,
     check_position_limit,
     multistep_levels,

@@ -191,10 +191,21 @@ def _cmd_table(args: argparse.Namespace) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     entry = _catalogue(args).get_entry(args.id)
-    path = Path(args.output)
+    path = _check_output(args.output)  # before the slow part
     plot_manoeuvre(design(entry.spec, rate_hz=args.rate), path, approval_state=_approval_state(entry))
     print(path)
     return 0
+
+
+def _check_output(path: str | Path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() not in _PLOT_SUFFIXES:
+        raise ManoeuvreDefinitionError(
+            f"output = {str(path)!r}: the file name must end in {', '.join(_PLOT_SUFFIXES)}", field="output"
+        )
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"output folder {str(path.parent)!r} does not exist")
+    return path
 
 
 def plot_manoeuvre(manoeuvre: Manoeuvre, path: str | Path, *, approval_state: str = "") -> Path:
@@ -213,16 +224,10 @@ def plot_manoeuvre(manoeuvre: Manoeuvre, path: str | Path, *, approval_state: st
     Path
         ``path``.
     """
+    path = _check_output(path)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    path = Path(path)
-    if path.suffix.lower() not in _PLOT_SUFFIXES:
-        raise ManoeuvreDefinitionError(
-            f"output = {str(path)!r}: the file name must end in {', '.join(_PLOT_SUFFIXES)}", field="output"
-        )
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"output folder {str(path.parent)!r} does not exist")
     spec, ideal, executed = manoeuvre.spec, manoeuvre.ideal, manoeuvre.executed
     limit = spec.rate_limit_deg_s
     fig = Figure(figsize=(10, 9), layout="constrained")

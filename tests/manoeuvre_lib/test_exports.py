@@ -6,7 +6,7 @@ import doctest
 import inspect
 
 import manoeuvre_lib
-from manoeuvre_lib import _catalogue, _design, _properties, _signals, _spec, _table
+from manoeuvre_lib import _catalogue, _design, _limits, _multistep, _oscillation, _properties, _spec, _table
 
 CONTRACT = {
     "ManoeuvreDefinitionError", "UnknownManoeuvreError", "TableFormatError", "Surface",
@@ -39,7 +39,7 @@ def test_error_tree():
 
 def test_docstring_examples_run():
     failures = 0
-    for module in (_signals, _spec, _design, _table, _properties, _catalogue):
+    for module in (_multistep, _oscillation, _limits, _spec, _design, _table, _properties, _catalogue):
         failures += doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE).failed
     assert failures == 0
 
