@@ -5,6 +5,7 @@
   const {$, el, api, act, fmt} = hapgs;
   let selected = null;       // manoeuvre id shown in the detail panel
   let pending = [];          // pending proposals
+  const basisDraft = {};     // proposal id -> basis typed so far (survives re-rendering)
 
   async function loadCatalogue() {
     hapgs.state.catalogue = await api('GET', '/catalogue');
@@ -32,13 +33,13 @@
   function renderList() {
     const rows = hapgs.state.catalogue.map(m => el('tr', {
       class: m.id === selected ? 'selected' : '', dataset: {id: m.id},
-      onclick: () => showDetail(m.id),
+      onclick: () => showDetailSafe(m.id),
     }, el('td', {}, m.id), el('td', {}, m.surface), el('td', {}, m.kind), el('td', {}, m.direction),
        el('td', {}, badge(m)), el('td', {class: 'dim'}, m.source),
        el('td', {}, m.pending_proposals ? el('span', {class: 'badge warn'}, `${m.pending_proposals} pending`) : '')));
     const pendingNew = pending.filter(p => !hapgs.state.catalogue.some(m => m.id === p.manoeuvre_id));
     for (const p of pendingNew) {
-      rows.push(el('tr', {class: 'new-proposal', dataset: {id: p.manoeuvre_id}, onclick: () => showDetail(p.manoeuvre_id)},
+      rows.push(el('tr', {class: 'new-proposal', dataset: {id: p.manoeuvre_id}, onclick: () => showDetailSafe(p.manoeuvre_id)},
         el('td', {}, p.manoeuvre_id), el('td', {}, p.spec.surface), el('td', {}, p.spec.kind),
         el('td', {}, p.spec.direction), el('td', {}, el('span', {class: 'badge bad'}, 'NEW, NOT APPROVED')),
         el('td', {class: 'dim'}, 'proposal'), el('td', {}, el('span', {class: 'badge warn'}, '1 pending'))));
@@ -47,17 +48,23 @@
       el('tr', {}, ...['id', 'surface', 'kind', 'first', 'status', 'source', 'proposals'].map(h => el('th', {}, h))), ...rows);
   }
 
+  function showDetailSafe(id) {
+    showDetail(id).catch(err => hapgs.toast(err instanceof hapgs.ApiError ? `${err.code}: ${err.message}` : String(err.message || err), 'error'));
+  }
+
   async function showDetail(id) {
     selected = id;
+    delete $('#detail-plot').dataset.manoeuvre;
     renderList();
     const known = hapgs.state.catalogue.some(m => m.id === id);
     $('#detail-title').textContent = id;
     const proposals = pending.filter(p => p.manoeuvre_id === id);
-    renderProposals(proposals);
     if (!known) {
+      renderProposals(proposals, {});
       $('#detail-approval').replaceChildren(el('p', {class: 'error'}, 'New manoeuvre: nothing flies until a proposal is approved.'));
       $('#detail-properties').replaceChildren();
       hapgs.plot.linePlot($('#detail-plot'), {series: []});
+      $('#detail-plot').dataset.manoeuvre = id;
       $('#propose-spec').value = JSON.stringify(proposals[0] ? proposals[0].spec : {}, null, 2);
       return;
     }
@@ -76,33 +83,39 @@
       hlines: [{y: 0, cls: 'zero'}],
       xlabel: 't [s]', ylabel: `${detail.spec.surface} [deg]`,
     });
+    $('#detail-plot').dataset.manoeuvre = id;
     const a = detail.approval;
     $('#detail-approval').replaceChildren(
       el('p', {}, badge(detail), ' ', a ? `by ${a.approved_by} at ${hapgs.time(a.approved_at)} — ${a.basis}` : 'never approved'),
       el('p', {class: 'dim small-text mono'}, detail.content_hash));
     const props = Object.entries(detail.properties || {}).map(([k, v]) =>
-      el('tr', {}, el('th', {}, k), el('td', {}, typeof v === 'number' ? fmt(v, 3) : JSON.stringify(v))));
+      el('tr', {}, el('th', {}, k), el('td', {}, typeof v === 'number' ? fmt(v, 3)
+        : Array.isArray(v) ? `${v.length} values` : JSON.stringify(v))));
     const spec = Object.entries(detail.spec).filter(([, v]) => v !== null)
       .map(([k, v]) => el('tr', {}, el('th', {}, k), el('td', {}, Array.isArray(v) ? v.join(', ') : String(v))));
     $('#detail-properties').replaceChildren(...spec, ...props);
     $('#propose-spec').value = JSON.stringify(detail.spec, null, 2);
-    $('#propose-spec').dataset.current = JSON.stringify(detail.spec);
+    renderProposals(proposals, detail.spec);
   }
 
-  function renderProposals(proposals) {
+  /* Each pending proposal with what it changes: a new manoeuvre shows every field, a change
+   * shows the fields that differ from the definition that flies now. */
+  function renderProposals(proposals, effectiveSpec) {
     if (!proposals.length) { $('#detail-proposals').replaceChildren('none pending'); return; }
-    const current = hapgs.state.catalogue.some(m => m.id === selected) && $('#propose-spec').dataset.current
-      ? JSON.parse($('#propose-spec').dataset.current) : {};
     $('#detail-proposals').replaceChildren(...proposals.map(p => {
+      const current = p.kind === 'new' ? {} : effectiveSpec;
       const changed = Object.entries(p.spec).filter(([k, v]) => JSON.stringify(v) !== JSON.stringify(current[k]) && v !== null);
       const basis = el('input', {placeholder: 'basis, e.g. loads clearance memo 12', class: 'basis', required: true});
+      basis.value = basisDraft[p.proposal_id] || '';
+      basis.addEventListener('input', () => { basisDraft[p.proposal_id] = basis.value; });
       const button = el('button', {class: 'approve', dataset: {role: 'approver', proposal: String(p.proposal_id)}}, 'Approve');
       button.addEventListener('click', () => act(button, 'approving…', async () => {
         if (!basis.value.trim()) throw new Error('write the basis of the approval first');
         await api('POST', `/catalogue/proposals/${p.proposal_id}/approve`, {basis: basis.value.trim(), content_hash: p.content_hash});
         hapgs.toast(`approved ${p.manoeuvre_id} (proposal ${p.proposal_id})`);
+        delete basisDraft[p.proposal_id];
         await refresh(p.manoeuvre_id);
-      }));
+      }).catch(() => {}));
       return el('div', {class: 'proposal', dataset: {proposal: String(p.proposal_id)}},
         el('div', {}, el('b', {}, `#${p.proposal_id} ${p.kind}`), ` by ${p.author} at ${hapgs.time(p.created_at)}: ${p.note || ''}`),
         el('table', {class: 'kv'}, ...changed.map(([k, v]) => el('tr', {},

@@ -93,7 +93,7 @@ function linePlot(svg, opts) {
     if (s.label) path.appendChild(svgEl('title', {}, s.label));
     svg.appendChild(path);
     drawn += xs.length;
-    if (s.label) svg.appendChild(svgEl('text', {x: m.l + 6, y: m.t + 14 + 13 * i, class: 'legend ' + (s.cls || 'series-' + i)}, s.label));
+    if (s.label) svg.appendChild(svgEl('text', {x: W - m.r - 6, y: m.t + 14 + 13 * i, 'text-anchor': 'end', class: 'legend ' + (s.cls || 'series-' + i)}, s.label));
   });
   svg.dataset.points = String(drawn);
   return drawn;

@@ -191,6 +191,7 @@
       api('GET', '/runs?limit=1').then(runs => { if (runs.length && (!hapgs.state.run || runs[0].id >= hapgs.state.run.id)) hapgs.state.run = runs[0]; }),
     ]);
     renderRun(); renderChecks(); renderEnvelope(); renderTelemetry();
+    lastStrip = 0; renderStrip();
     hapgs.applyRoles();
   }
 
