@@ -98,8 +98,16 @@ class FtpErrorCode(enum.IntEnum):
 
 
 def ftp_crc32(data: bytes) -> int:
-    """CRC32 as MAVLink FTP CalcFileCRC32 computes it (zlib/IEEE 802.3), unsigned 32 bit."""
-    return zlib.crc32(data) & 0xFFFFFFFF
+    """CRC32 as MAVLink FTP CalcFileCRC32 returns it on PX4, ArduPilot, MAVSDK and the hapgs SITL.
+
+    The IEEE polynomial (reflected, 0xEDB88320) with initial value 0 and no final XOR (PX4
+    ``crc32part``, ArduPilot ``crc_crc32``). This is *not* ``zlib.crc32``, which starts from
+    and ends with an XOR by 0xFFFFFFFF; the player's LOAD/VERIFY command uses ``zlib.crc32``.
+
+    >>> hex(ftp_crc32(b"123456789"))
+    '0x2dfd2d88'
+    """
+    return (zlib.crc32(data, 0xFFFFFFFF) ^ 0xFFFFFFFF) & 0xFFFFFFFF
 
 
 @dataclass(frozen=True, slots=True)

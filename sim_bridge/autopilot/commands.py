@@ -9,11 +9,11 @@ instead of running twice, so a lost ack cannot turn a START into "already runnin
 from __future__ import annotations
 
 import struct
+import zlib
 from typing import TYPE_CHECKING, Any
 
 from sim_bridge.autopilot.player import AbortReason, CommandRefused
 from sim_bridge.autopilot.table import Reason, TableLimits, TableRejected, parse_and_verify
-from telemetry.ftp import ftp_crc32
 from telemetry.mavlink import mavlink
 
 if TYPE_CHECKING:
@@ -118,7 +118,7 @@ class CommandHandler:
             except OSError:
                 raise TableRejected(Reason.NO_FILE, f"no table at {path}") from None
             claimed_crc = ((int(p[0]) & 0xFFFF) << 16) | (int(p[1]) & 0xFFFF)
-            actual_crc = ftp_crc32(data)
+            actual_crc = zlib.crc32(data) & 0xFFFFFFFF  # LOAD carries zlib.crc32 (docs/protocol.md)
             limits = TableLimits(v.params["HPG_LOOP_HZ"], v.params["HPG_RATE_LIM"], v.params["HPG_LIM_STAB"],
                                  v.params["HPG_LIM_AIL"], v.params["HPG_LIM_RUD"], int(v.params["HPG_TBL_MAXB"]))
             if len(data) > limits.max_bytes:

@@ -82,10 +82,15 @@ class Player:
         holder used in HOLD.
     dt_s : float
         Control-loop period, seconds.
+    on_hold : callable, optional
+        Called whenever the mode (re-)enters HOLD after a manoeuvre or a recovery, e.g. to make
+        the recovery autopilot capture the altitude it is to hold.
     """
 
-    def __init__(self, recovery: Callable[[AircraftState], SurfaceCommand], *, dt_s: float = 0.01) -> None:
+    def __init__(self, recovery: Callable[[AircraftState], SurfaceCommand], *, dt_s: float = 0.01,
+                 on_hold: Callable[[], None] | None = None) -> None:
         self._recovery = recovery
+        self._on_hold = on_hold or (lambda: None)
         self.dt_s = dt_s
         self.state = PlayerState.IDLE
         self.mode = FlightMode.HOLD
@@ -165,6 +170,7 @@ class Player:
             self.command = _Surfaces(float(row[0]), float(row[1]), float(row[2]))
             if self.index == self.table.samples - 1:
                 self.mode = FlightMode.HOLD
+                self._on_hold()
                 self.index = -1
                 self._set_state(PlayerState.COMPLETED, f"completed {self.table.manoeuvre_id}")
             return self.command.as_command()
@@ -175,6 +181,7 @@ class Player:
                                      _toward(c.rudder_deg, 0.0, max_step))
             if self.command == _Surfaces():
                 self.mode = FlightMode.HOLD
+                self._on_hold()
                 self.transitions.append("at trim: HOLD")
             return self.command.as_command()
         target = self._recovery(aircraft)

@@ -92,7 +92,8 @@ class VehicleCore:
         self.vfs.write_file(CHANNEL_MAP_PATH, json.dumps(channel_map_json(arrays), indent=1).encode(), protected=True)
         self.ftp = FtpServer(self.vfs)
         self.builder = TelemetryBuilder(arrays)
-        self.player = Player(recovery or _default_recovery(sim), dt_s=self.dt_s)
+        self.recovery = recovery or _default_recovery(sim)
+        self.player = Player(self._recovery_command, dt_s=self.dt_s, on_hold=self._enter_hold)
         self.commands = CommandHandler(self)
         self.counters: Counter[str] = Counter()
         self.tick = 0
@@ -105,6 +106,16 @@ class VehicleCore:
         self._interval_us: dict[int, int] = {k: int(round(1e6 / v)) for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due_us: dict[int, int] = dict.fromkeys(self._interval_us, 0)
         self._last_player_report: tuple[int, int] | None = None
+
+    def _recovery_command(self, state: AircraftState) -> SurfaceCommand:
+        if hasattr(self.recovery, "v_ref_m_s"):
+            self.recovery.v_ref_m_s = self.params["HPG_TRIM_V"]
+        return self.recovery(state)
+
+    def _enter_hold(self) -> None:
+        reset = getattr(self.recovery, "reset", None)
+        if callable(reset):
+            reset()  # hold the altitude where HOLD begins, not where the manoeuvre began
 
     # -- time -----------------------------------------------------------------------------
     @property
@@ -364,11 +375,7 @@ class VehicleCore:
             self._emit_stream(message_id, sensors)
 
 
-def _default_recovery(sim: Simulator) -> Callable[[AircraftState], SurfaceCommand]:
-    try:
-        from sim_bridge.model import RecoveryController  # noqa: PLC0415 - the model package is optional here
-    except ImportError:
-        log.warning("sim_bridge.model.RecoveryController unavailable: HOLD keeps the surfaces at trim")
-        return lambda state: SurfaceCommand()
-    controller = RecoveryController()
-    return controller if callable(controller) else controller.update
+def _default_recovery(sim: Simulator) -> Any:
+    from sim_bridge.model import RecoveryController  # noqa: PLC0415 - keeps the core importable without numpy models
+
+    return RecoveryController(dt_s=sim.dt_s)

@@ -14,12 +14,9 @@ from tests.sitl.gcs_link import PymavlinkLink  # noqa: E402
 
 
 def make_sim():
-    """The flight model (FlexibleHapSim, calm air); the stand-in only while the model is missing."""
-    try:
-        from sim_bridge.model import FlexibleHapSim
-    except ImportError:
-        from tests.sitl.standin_sim import StandInSim, stand_in_recovery
-        return StandInSim(), {"recovery": stand_in_recovery}
+    """The flight model: FlexibleHapSim in calm air (recovery: its RecoveryController)."""
+    from sim_bridge.model import FlexibleHapSim
+
     return FlexibleHapSim(dt_s=0.01, seed=0, turbulence=False), {}
 
 

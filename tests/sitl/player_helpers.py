@@ -7,7 +7,9 @@ import struct
 
 from manoeuvre_lib import load_catalogue, render_table
 from sim_bridge.autopilot import CMD_ARM, CMD_LOAD, CMD_START, hash_prefix_words, table_path
-from telemetry.ftp import FtpClient, ftp_crc32
+import zlib
+
+from telemetry.ftp import FtpClient
 
 _CATALOGUE = None
 
@@ -40,8 +42,8 @@ def rewrite_rows(data: bytes, edit) -> bytes:
 
 
 def load_params(data: bytes, content_hash: str, slot: int = 0, *, crc: int | None = None) -> tuple[float, ...]:
-    """LOAD/VERIFY p1..p7 for ``data``."""
-    crc = ftp_crc32(data) if crc is None else crc
+    """LOAD/VERIFY p1..p7 for ``data`` (p1/p2 carry zlib.crc32 of the file)."""
+    crc = zlib.crc32(data) & 0xFFFFFFFF if crc is None else crc
     return (crc >> 16, crc & 0xFFFF, *hash_prefix_words(content_hash), slot)
 
 

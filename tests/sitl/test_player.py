@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from sim_bridge.autopilot import CMD_ABORT, CMD_ARM, CMD_START, FlightMode, PlayerState
-from telemetry.ftp import FtpClient, ftp_crc32
+import zlib
+
+from telemetry.ftp import FtpClient
 from telemetry.mavlink import mavlink
 from tests.sitl.player_helpers import arm_and_start, catalogue_table, table_rows, upload_and_verify
 
@@ -52,7 +54,7 @@ def test_full_cycle_is_sample_exact(player_setup):
         mavlink.MAV_SEVERITY_INFO
     assert gcs.wait_for("NAMED_VALUE_INT", lambda m: m.name == "PLY_STATE" and m.value == PlayerState.VERIFIED)
     crc_report = gcs.wait_for("NAMED_VALUE_INT", lambda m: m.name == "PLY_CRC" and m.value != 0)
-    assert crc_report.value & 0xFFFFFFFF == ftp_crc32(data)
+    assert crc_report.value & 0xFFFFFFFF == zlib.crc32(data)
     arm_ack, start_ack = arm_and_start(gcs)
     assert arm_ack.result == start_ack.result == mavlink.MAV_RESULT_ACCEPTED
     start_tick = vehicle.core.tick
@@ -63,7 +65,7 @@ def test_full_cycle_is_sample_exact(player_setup):
     # sample i is applied at control tick start_tick + 1 + i and reported with that tick's time
     played = [surf[(start_tick + 1 + i) * 10_000][:3] for i in range(len(rows))]
     assert played == rows
-    assert surf[start_tick * 10_000][:3] == (0.0, 0.0, 0.0)
+    assert max(abs(x) for x in surf[start_tick * 10_000][:3]) < 0.5  # HOLD near trim before the start
     # the actuators follow the command within the 30 deg/s rate limit
     act = np.array([surf[(start_tick + 1 + i) * 10_000][3] for i in range(len(rows))])
     assert np.max(np.abs(np.diff(act))) <= 0.3 + 1e-4
