@@ -205,8 +205,12 @@ def centred_ramp_limit(t_s: ArrayLike, ideal_deg: ArrayLike, rate_limit_deg_s: f
                 f"rate_limit_deg_s = {rate_limit_deg_s:g}",
                 field="base_duration_s",
             )
-    out = np.zeros_like(t)
+    # Start from the ideal and change it only inside each ramp, so that between ramps the
+    # executed signal equals the ideal exactly (no float residue of summed ramps at trim).
+    out = u.copy()
     half_s = half_s * (1.0 + 1e-9)
-    for delta, t_k, half in zip(deltas, times, half_s):
-        out += delta * np.clip((t - t_k) / (2.0 * half) + 0.5, 0.0, 1.0)
+    for jump, delta, t_k, half in zip(jumps, deltas, times, half_s):
+        inside = np.abs(t - t_k) < half
+        ramp = np.clip((t[inside] - t_k) / (2.0 * half) + 0.5, 0.0, 1.0)
+        out[inside] = u[jump - 1] + delta * ramp
     return out
