@@ -121,7 +121,11 @@ class Dynamics:
             if frac > 1.0:
                 frac = 1.0
             cl_alpha_part = self.cl_a * self.alpha_stall - self.cl_drop * frac
-            cd_stall = 1.2 * excess
+            if excess > _STALL_WIDTH_RAD:  # deep stall: lift fades towards zero at 90°
+                fade = math.cos(min(excess - _STALL_WIDTH_RAD, 1.5707963))
+                cl_alpha_part = (self.cl_trim + cl_alpha_part) * fade - self.cl_trim
+            sx = math.sin(min(excess, 1.5707963))
+            cd_stall = 0.3 * frac + 1.0 * sx * sx
             stalled = 1.0
         else:
             frac = 0.0

@@ -122,8 +122,8 @@ class AircraftParams:
     tip_defl_per_g_m: float = 1.2  # η1 change per unit n_z change (static, mode 1)
     mode3_per_g_m: float = -0.12  # η3 change per unit n_z change (static)
     mode1_lift_weight: float = 0.4  # span-weighted mode-1 slope: Δα_w = -χ η̇1 / V
-    mode2_yaw_gain_m_s2: float = 1.5  # η2 forcing per unit yaw acceleration (rad/s²)
-    mode2_aileron_m_s2: float = 2.0  # η2 forcing per rad of aileron (differential drag)
+    mode2_yaw_gain_m_s2: float = 6.0  # η2 forcing per unit yaw acceleration (rad/s²)
+    mode2_aileron_m_s2: float = 20.0  # η2 forcing per rad of aileron (differential drag)
     mode3_stab_m_s2: float = 3.0  # η3 forcing per rad stabiliser (fuselage bending)
     # --- loads ------------------------------------------------------------------------
     wing_lift_fraction: float = 0.95  # share of lift on the wing (rest on the HTP)
