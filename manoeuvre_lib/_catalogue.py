@@ -57,7 +57,15 @@ class Approval:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], *, where: str = "") -> Approval:
-        """Build an approval; every field must be a non-empty string, the time UTC ISO 8601."""
+        """Build an approval; every field must be a non-empty string, the time UTC ISO 8601.
+
+        Parameters
+        ----------
+        d : mapping
+            ``approved_by``, ``approved_at``, ``basis``, ``content_hash``.
+        where : str
+            Prefix for error messages (e.g. the manoeuvre id).
+        """
         unknown = sorted(set(d) - set(_APPROVAL_FIELDS))
         if unknown:
             raise ManoeuvreDefinitionError(f"{where}approval has unknown field {unknown[0]!r}", field=unknown[0])
@@ -88,7 +96,19 @@ class Approval:
 def make_approval(
     spec: ManoeuvreSpec, *, approved_by: str, basis: str, approved_at: str | None = None
 ) -> Approval:
-    """Approve the current definition of ``spec`` (time defaults to now, UTC, seconds)."""
+    """Approve the current definition of ``spec``.
+
+    Parameters
+    ----------
+    spec : ManoeuvreSpec
+        The definition approved; its ``content_hash`` is recorded.
+    approved_by : str
+        Who approves (name and role).
+    basis : str
+        On what basis (e.g. loads clearance, test card).
+    approved_at : str, optional
+        ISO 8601 UTC time ending in ``Z``; default now, to the second.
+    """
     when = approved_at or datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     return Approval(approved_by=approved_by, approved_at=when, basis=basis, content_hash=spec.content_hash)
 
@@ -236,6 +256,12 @@ def catalogue_to_toml(catalogue: Catalogue, *, header_comment: str = "") -> str:
 
     Unused fields are left out; each approval follows its definition as
     ``[manoeuvre.approval]``. Loading the text gives the same ``content_hash``.
+
+    Parameters
+    ----------
+    catalogue : Catalogue
+    header_comment : str
+        Text put at the top as ``#`` comment lines.
     """
     lines = [f"# {line}".rstrip() for line in header_comment.splitlines()]
     if lines:

@@ -199,7 +199,7 @@ def _design_oscillation(spec: ManoeuvreSpec, rate_hz: float) -> tuple[NDArray[np
         assert spec.frequency_hz is not None and spec.cycles is not None
         end_s = spec.cycles / spec.frequency_hz
         t = np.arange(math.ceil(end_s * rate_hz - 1e-9) + 1) / rate_hz
-        ideal = sine_deg(t, spec.frequency_hz, amplitude, spec.cycles, first_sign=sign)
+        ideal = sine_deg(t, spec.frequency_hz, amplitude, cycles=spec.cycles, first_sign=sign)
         inside = t < end_s
         envelope = np.where(inside, amplitude, 0.0)
         phase = 2.0 * np.pi * spec.frequency_hz * t
@@ -211,15 +211,15 @@ def _design_oscillation(spec: ManoeuvreSpec, rate_hz: float) -> tuple[NDArray[np
         f0, f1, T = spec.f_start_hz, spec.f_end_hz, spec.sweep_duration_s
         end_s = sweep_end_s(f0, f1, T, law=law)
         t = np.arange(math.ceil(end_s * rate_hz - 1e-9) + 1) / rate_hz
-        ideal = sweep_deg(t, f0, f1, T, amplitude, law=law, fade_s=fade_s, first_sign=sign)
+        ideal = sweep_deg(t, f0, f1, duration_s=T, amplitude_deg=amplitude, law=law, fade_s=fade_s, first_sign=sign)
         envelope = np.where(t < end_s, amplitude * _fade(t, end_s, fade_s), 0.0)
-        phase = sweep_phase_rad(t, f0, f1, T, law=law)
-        frequency = sweep_frequency_hz(t, f0, f1, T, law=law)
+        phase = sweep_phase_rad(t, f0, f1, duration_s=T, law=law)
+        frequency = sweep_frequency_hz(t, f0, f1, duration_s=T, law=law)
     ideal[-1] = 0.0
     if peak_rate_deg_s(t, ideal) <= spec.rate_limit_deg_s:
         return t, ideal, ideal.copy()
     executed = rate_limited_oscillation(
-        t, envelope, phase, frequency, spec.rate_limit_deg_s, first_sign=sign
+        t, envelope, phase, frequency_hz=frequency, rate_limit_deg_s=spec.rate_limit_deg_s, first_sign=sign
     )
     executed[-1] = 0.0
     return t, ideal, executed

@@ -19,6 +19,13 @@ def _times(t_s: ArrayLike) -> _FloatArray:
 def clip_to_position_limit(deflection_deg: ArrayLike, limit_deg: float) -> _FloatArray:
     """Saturate a deflection at ``±limit_deg`` about trim (what the actuator would do).
 
+    Parameters
+    ----------
+    deflection_deg : array_like
+        Deflection about trim, deg.
+    limit_deg : float
+        Position limit, deg.
+
     Examples
     --------
     >>> clip_to_position_limit([-20.0, 5.0, 20.0], 15.0).tolist()
@@ -31,6 +38,15 @@ def check_position_limit(deflection_deg: ArrayLike, limit_deg: float, *, field: 
     """Raise :class:`ManoeuvreDefinitionError` if any ``|deflection| > limit_deg``.
 
     A designed manoeuvre is refused rather than clipped: clipping would change its net area.
+
+    Parameters
+    ----------
+    deflection_deg : array_like
+        Deflection about trim, deg.
+    limit_deg : float
+        Position limit, deg.
+    field : str
+        Name used in the error message.
     """
     u = np.asarray(deflection_deg, dtype=np.float64)
     if u.size == 0:
@@ -44,7 +60,20 @@ def check_position_limit(deflection_deg: ArrayLike, limit_deg: float, *, field: 
 
 
 def peak_rate_deg_s(t_s: ArrayLike, deflection_deg: ArrayLike) -> float:
-    """Largest ``|Δu/Δt|`` between consecutive samples, deg/s (0 for fewer than 2 samples)."""
+    """Largest ``|Δu/Δt|`` between consecutive samples, deg/s (0 for fewer than 2 samples).
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Sample times, s.
+    deflection_deg : array_like, shape (n_samples,)
+        Deflection, deg.
+
+    Examples
+    --------
+    >>> peak_rate_deg_s([0.0, 0.1, 0.2], [0.0, 3.0, 2.0])
+    30.0
+    """
     t = _times(t_s)
     u = np.asarray(deflection_deg, dtype=np.float64)
     if u.size < 2:

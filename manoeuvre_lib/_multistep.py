@@ -90,8 +90,8 @@ def multistep_deg(
     t_s: ArrayLike,
     pattern: str,
     base_duration_s: float,
-    amplitude_deg: float,
     *,
+    amplitude_deg: float,
     start_s: float = 0.0,
     first_sign: int = 1,
     step_factors: Sequence[float] | None = None,
@@ -119,7 +119,7 @@ def multistep_deg(
 
     Examples
     --------
-    >>> multistep_deg([0.0, 1.0, 2.0, 3.0], "11", 1.0, 10.0).tolist()
+    >>> multistep_deg([0.0, 1.0, 2.0, 3.0], "11", 1.0, amplitude_deg=10.0).tolist()
     [10.0, -10.0, 0.0, 0.0]
     """
     if not base_duration_s > 0.0:

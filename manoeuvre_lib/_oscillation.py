@@ -43,8 +43,8 @@ def sine_deg(
     t_s: ArrayLike,
     frequency_hz: float,
     amplitude_deg: float,
-    cycles: int,
     *,
+    cycles: int,
     start_s: float = 0.0,
     first_sign: int = 1,
 ) -> _FloatArray:
@@ -75,7 +75,7 @@ def sine_deg(
 
     Examples
     --------
-    >>> (sine_deg([0.0, 0.25, 0.5, 0.75, 1.0], 1.0, 4.5, 1).round(6) + 0.0).tolist()
+    >>> (sine_deg([0.0, 0.25, 0.5, 0.75, 1.0], 1.0, 4.5, cycles=1).round(6) + 0.0).tolist()
     [0.0, 4.5, 0.0, -4.5, 0.0]
     """
     t = _times(t_s) - start_s
@@ -103,7 +103,7 @@ def _check_sweep(f_start_hz: float, f_end_hz: float, duration_s: float, law: str
 
 
 def sweep_frequency_hz(
-    t_s: ArrayLike, f_start_hz: float, f_end_hz: float, duration_s: float, *, law: str = "flight-test"
+    t_s: ArrayLike, f_start_hz: float, f_end_hz: float, *, duration_s: float, law: str = "flight-test"
 ) -> _FloatArray:
     """Instantaneous frequency of a sweep, Hz; constant ``f_end_hz`` after ``duration_s``.
 
@@ -114,9 +114,19 @@ def sweep_frequency_hz(
     * ``flight-test``:  ``f(t) = f0 + K(t) (f1 - f0)``, ``K(t) = C2 (exp(C1 τ) - 1)``,
       ``C1 = 4``, ``C2 = 1/(e^4 - 1) ≈ 0.0187`` (Tischler's exponential flight-test sweep).
 
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Times since the start of the sweep, s.
+    f_start_hz, f_end_hz : float
+        Start and end frequency, Hz (0 < f_start_hz < f_end_hz).
+    duration_s : float
+        Sweep time T, s.
+    law : {"linear", "exponential", "flight-test"}
+
     Examples
     --------
-    >>> [round(float(f), 6) for f in sweep_frequency_hz([0.0, 60.0], 0.2, 10.0, 60.0)]
+    >>> [round(float(f), 6) for f in sweep_frequency_hz([0.0, 60.0], 0.2, 10.0, duration_s=60.0)]
     [0.2, 10.0]
     """
     _check_sweep(f_start_hz, f_end_hz, duration_s, law)
@@ -129,7 +139,7 @@ def sweep_frequency_hz(
 
 
 def sweep_phase_rad(
-    t_s: ArrayLike, f_start_hz: float, f_end_hz: float, duration_s: float, *, law: str = "flight-test"
+    t_s: ArrayLike, f_start_hz: float, f_end_hz: float, *, duration_s: float, law: str = "flight-test"
 ) -> _FloatArray:
     """Phase ``θ(t) = ∫0^t 2π f dt`` of a sweep, rad; ``θ(0) = 0``.
 
@@ -140,6 +150,16 @@ def sweep_phase_rad(
     * ``flight-test``:  ``θ = ω0 t + (ω1 - ω0) C2 (T/C1 · (exp(C1 t/T) - 1) - t)``
 
     After ``T`` the phase grows at ``ω1``. Negative times give phase 0.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n_samples,)
+        Times since the start of the sweep, s.
+    f_start_hz, f_end_hz : float
+        Start and end frequency, Hz.
+    duration_s : float
+        Sweep time T, s.
+    law : {"linear", "exponential", "flight-test"}
     """
     _check_sweep(f_start_hz, f_end_hz, duration_s, law)
     t = _times(t_s)
@@ -161,8 +181,21 @@ def sweep_end_s(f_start_hz: float, f_end_hz: float, duration_s: float, *, law: s
 
     The sweep is continued at ``f_end_hz`` for less than half a period so that it ends on a
     zero crossing and so back at trim without a jump.
+
+    Parameters
+    ----------
+    f_start_hz, f_end_hz : float
+        Start and end frequency, Hz.
+    duration_s : float
+        Sweep time T, s.
+    law : {"linear", "exponential", "flight-test"}
+
+    Examples
+    --------
+    >>> 60.0 <= sweep_end_s(0.2, 10.0, 60.0) < 60.05
+    True
     """
-    theta_T = float(sweep_phase_rad([duration_s], f_start_hz, f_end_hz, duration_s, law=law)[0])
+    theta_T = float(sweep_phase_rad([duration_s], f_start_hz, f_end_hz, duration_s=duration_s, law=law)[0])
     half_cycles = math.ceil(theta_T / math.pi - 1e-9)
     return duration_s + (half_cycles * math.pi - theta_T) / (2.0 * math.pi * f_end_hz)
 
@@ -180,9 +213,9 @@ def sweep_deg(
     t_s: ArrayLike,
     f_start_hz: float,
     f_end_hz: float,
+    *,
     duration_s: float,
     amplitude_deg: float,
-    *,
     law: str = "flight-test",
     fade_s: float = 0.0,
     first_sign: int = 1,
@@ -218,7 +251,7 @@ def sweep_deg(
     """
     t = _times(t_s) - start_s
     end_s = sweep_end_s(f_start_hz, f_end_hz, duration_s, law=law)
-    phase = sweep_phase_rad(t, f_start_hz, f_end_hz, duration_s, law=law)
+    phase = sweep_phase_rad(t, f_start_hz, f_end_hz, duration_s=duration_s, law=law)
     inside = (t >= 0.0) & (t < end_s)
     u = first_sign * amplitude_deg * _fade(t, end_s, fade_s) * np.sin(phase)
     return np.where(inside, u, 0.0)
@@ -228,9 +261,9 @@ def rate_limited_oscillation(
     t_s: ArrayLike,
     envelope_deg: ArrayLike,
     phase_rad: ArrayLike,
+    *,
     frequency_hz: ArrayLike,
     rate_limit_deg_s: float,
-    *,
     first_sign: int = 1,
     margin: float = 0.02,
 ) -> _FloatArray:

@@ -136,6 +136,11 @@ class ManoeuvreSpec:
     def from_dict(cls, d: Mapping[str, Any]) -> ManoeuvreSpec:
         """Build and validate a spec from a mapping (JSON or TOML); unused fields may be absent.
 
+        Parameters
+        ----------
+        d : mapping
+            Field name to value, as produced by :meth:`to_dict`.
+
         Raises
         ------
         ManoeuvreDefinitionError
@@ -247,6 +252,11 @@ def validate_spec(spec: ManoeuvreSpec) -> None:
     required fields present and the other kinds' fields absent; digits 1-9 only in a
     pattern; durations > 0; step factors alternating in sign; positive, increasing
     frequency range; whole number of cycles >= 1; fade within half the sweep.
+
+    Parameters
+    ----------
+    spec : ManoeuvreSpec
+        The definition to check.
 
     Raises
     ------

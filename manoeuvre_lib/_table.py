@@ -120,6 +120,11 @@ class Table:
     def from_file_bytes(cls, data: bytes) -> Table:
         """Parse a table file and check its format and ``table_sha256``.
 
+        Parameters
+        ----------
+        data : bytes
+            The complete file, as produced by :meth:`to_file_bytes`.
+
         Raises
         ------
         TableFormatError

@@ -49,3 +49,36 @@ def test_surface_limits_are_read_only():
 
     with pytest.raises(TypeError):
         manoeuvre_lib.SURFACE_LIMITS_DEG[manoeuvre_lib.Surface.RUDDER] = 90.0  # type: ignore[index]
+
+
+def _own_parameters(func):
+    return [p for p in inspect.signature(func).parameters if p not in ("self", "cls")]
+
+
+def test_every_public_argument_is_documented():
+    """A meta-test that keeps the docs honest (python-control's docstrings_test)."""
+    missing = []
+    for name in manoeuvre_lib.__all__:
+        obj = getattr(manoeuvre_lib, name)
+        functions = []
+        if inspect.isfunction(obj):
+            functions.append((name, obj))
+        elif inspect.isclass(obj) and obj.__module__.startswith("manoeuvre_lib"):
+            for member, func in vars(obj).items():
+                func = func.__func__ if isinstance(func, classmethod) else func
+                if inspect.isfunction(func) and not member.startswith("_") and member != "compare":
+                    functions.append((f"{name}.{member}", func))
+        for label, func in functions:
+            doc = inspect.getdoc(func) or ""
+            missing += [f"{label}({p})" for p in _own_parameters(func) if p not in doc]
+    assert missing == []
+
+
+def test_arguments_after_the_third_are_keyword_only():
+    for name in manoeuvre_lib.__all__:
+        obj = getattr(manoeuvre_lib, name)
+        if not inspect.isfunction(obj):
+            continue
+        positional = [p for p in inspect.signature(obj).parameters.values()
+                      if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        assert len(positional) <= 3, name

@@ -103,7 +103,7 @@ def test_13211_shape_matches_pattern(catalogue):
     m = design(catalogue["stab-13211-long-down"].spec)
     u, rate = m.ideal.deflection_deg, m.rate_hz
     start = int(np.flatnonzero(u)[0])
-    expected = multistep_deg(np.arange(800) / rate, "13211", 1.0, 2.0)
+    expected = multistep_deg(np.arange(800) / rate, "13211", 1.0, amplitude_deg=2.0)
     np.testing.assert_array_equal(u[start : start + 800], expected)
     assert expected[0] == 2.0 and expected[150] == -2.0 and expected[450] == 2.0
     assert expected[650] == -2.0 and expected[750] == 2.0

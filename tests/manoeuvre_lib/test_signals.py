@@ -45,7 +45,7 @@ def test_flight_test_constants():
 def test_multistep_step_k_lasts_digit_k_base_durations(pattern):
     dt_base = 0.5
     t = _t(sum(map(int, pattern)) * dt_base + 1.0)
-    u = multistep_deg(t, pattern, dt_base, 3.0, start_s=0.5, first_sign=-1)
+    u = multistep_deg(t, pattern, dt_base, amplitude_deg=3.0, start_s=0.5, first_sign=-1)
     lengths, levels = multistep_levels(pattern, 3.0, first_sign=-1)
     assert lengths == tuple(int(c) for c in pattern)
     start = 50
@@ -64,7 +64,7 @@ def test_modified_3211_factors():
 
 def test_sine_is_whole_cycles_from_trim():
     t = _t(3.0)
-    u = sine_deg(t, 1.0, 4.5, 2, first_sign=-1)
+    u = sine_deg(t, 1.0, 4.5, cycles=2, first_sign=-1)
     assert u[0] == 0.0 and np.all(u[200:] == 0.0)
     assert u[25] == pytest.approx(-4.5)
     assert np.sum(u) / RATE == pytest.approx(0.0, abs=1e-12)
@@ -74,10 +74,10 @@ def test_sine_is_whole_cycles_from_trim():
 def test_sweep_laws_start_and_end_at_their_frequencies_and_phase_is_the_integral(law):
     T = 30.0
     t = np.linspace(0.0, T, 300001)
-    f = sweep_frequency_hz(t, 0.2, 10.0, T, law=law)
+    f = sweep_frequency_hz(t, 0.2, 10.0, duration_s=T, law=law)
     assert f[0] == pytest.approx(0.2) and f[-1] == pytest.approx(10.0)
     assert np.all(np.diff(f) > 0)
-    theta = sweep_phase_rad(t, 0.2, 10.0, T, law=law)
+    theta = sweep_phase_rad(t, 0.2, 10.0, duration_s=T, law=law)
     numeric = np.concatenate([[0.0], np.cumsum((f[1:] + f[:-1]) / 2 * np.diff(t))]) * 2 * np.pi
     np.testing.assert_allclose(theta, numeric, rtol=1e-6, atol=1e-6)
 
@@ -85,12 +85,12 @@ def test_sweep_laws_start_and_end_at_their_frequencies_and_phase_is_the_integral
 def test_sweep_law_formulas_at_mid_time():
     T, f0, f1 = 60.0, 0.2, 10.0
     mid = np.array([T / 2])
-    assert sweep_frequency_hz(mid, f0, f1, T, law="linear")[0] == pytest.approx(5.1)
-    assert sweep_frequency_hz(mid, f0, f1, T, law="exponential")[0] == pytest.approx(math.sqrt(f0 * f1))
+    assert sweep_frequency_hz(mid, f0, f1, duration_s=T, law="linear")[0] == pytest.approx(5.1)
+    assert sweep_frequency_hz(mid, f0, f1, duration_s=T, law="exponential")[0] == pytest.approx(math.sqrt(f0 * f1))
     k = FLIGHT_TEST_C2 * (math.exp(FLIGHT_TEST_C1 / 2) - 1)
-    assert sweep_frequency_hz(mid, f0, f1, T, law="flight-test")[0] == pytest.approx(f0 + k * (f1 - f0))
+    assert sweep_frequency_hz(mid, f0, f1, duration_s=T, law="flight-test")[0] == pytest.approx(f0 + k * (f1 - f0))
     # the flight-test law lingers at low frequency: below 1.5 Hz for half the time (linear: 5.1 Hz)
-    assert sweep_frequency_hz(mid, f0, f1, T, law="flight-test")[0] < 1.5
+    assert sweep_frequency_hz(mid, f0, f1, duration_s=T, law="flight-test")[0] < 1.5
 
 
 @pytest.mark.parametrize("fade_s", [0.0, 2.0])
@@ -98,7 +98,7 @@ def test_sweep_starts_and_ends_at_zero(fade_s):
     end_s = sweep_end_s(0.2, 10.0, 20.0)
     assert 20.0 <= end_s < 20.0 + 0.05 + 1e-12
     t = _t(end_s + 0.1)
-    u = sweep_deg(t, 0.2, 10.0, 20.0, 1.0, fade_s=fade_s)
+    u = sweep_deg(t, 0.2, 10.0, duration_s=20.0, amplitude_deg=1.0, fade_s=fade_s)
     assert u[0] == 0.0
     assert np.all(u[t >= end_s] == 0.0)
     last = u[t < end_s][-1]
@@ -109,7 +109,7 @@ def test_sweep_starts_and_ends_at_zero(fade_s):
 
 def test_centred_ramp_preserves_area_and_rate():
     t = _t(5.0)
-    ideal = multistep_deg(t, "3211", 0.5, 5.0, start_s=0.5)
+    ideal = multistep_deg(t, "3211", 0.5, amplitude_deg=5.0, start_s=0.5)
     executed = centred_ramp_limit(t, ideal, 30.0)
     assert np.sum(executed) == pytest.approx(np.sum(ideal), abs=1e-9)
     assert peak_rate_deg_s(t, executed) <= 30.0
@@ -121,7 +121,7 @@ def test_centred_ramp_preserves_area_and_rate():
 def test_centred_ramp_refuses_a_ramp_outside_the_window():
     t = _t(1.0)
     with pytest.raises(ManoeuvreDefinitionError, match="before it"):
-        centred_ramp_limit(t, multistep_deg(t, "11", 0.3, 10.0, start_s=0.02), 30.0)
+        centred_ramp_limit(t, multistep_deg(t, "11", 0.3, amplitude_deg=10.0, start_s=0.02), 30.0)
     with pytest.raises(ManoeuvreDefinitionError, match="start at trim"):
         centred_ramp_limit(t, np.ones_like(t), 30.0)
     with pytest.raises(ManoeuvreDefinitionError, match="rate_limit_deg_s"):
@@ -133,7 +133,7 @@ def test_rate_limited_oscillation_only_cuts_where_needed_and_stays_centred():
     f = np.where(t < 1.0, 1.0, 10.0)
     phase = 2 * np.pi * np.cumsum(f) / RATE
     envelope = np.ones_like(t)
-    u = rate_limited_oscillation(t, envelope, phase, f, 30.0)
+    u = rate_limited_oscillation(t, envelope, phase, frequency_hz=f, rate_limit_deg_s=30.0)
     assert peak_rate_deg_s(t, u) <= 30.0
     np.testing.assert_allclose(u[:100], np.sin(phase[:100]))
     assert np.max(u[120:]) == pytest.approx(-np.min(u[120:]), abs=0.02)
@@ -151,7 +151,7 @@ def test_position_limit_primitives():
 
 def test_spectrum_parseval_and_band_fractions():
     t = _t(10.0)
-    u = sine_deg(t, 1.0, 4.5, 5)
+    u = sine_deg(t, 1.0, 4.5, cycles=5)
     signal = Signal(t, u, RATE)
     f, density = excitation_spectrum(signal)
     assert f[1] - f[0] <= 0.005
