@@ -81,6 +81,7 @@ class RecoveryController:
         self.dt_s = float(dt_s)
         self.v_ref_m_s = float(v_ref_m_s)
         self.theta_trim_deg = float(theta_trim_deg)
+        self._theta_trim_rad = math.radians(theta_trim_deg)
         self.limit_deg = float(limit_deg)
         self.gains = gains if gains is not None else RecoveryGains()
         self._alt_ref_init = alt_ref_m
@@ -116,7 +117,7 @@ class RecoveryController:
         theta_ref = max(-lim, min(lim, theta_ref))
         if not saturated:
             self._alt_int += g.alt_integral_deg_theta_per_m_s * alt_err * self.dt_s
-        theta = state.theta_rad * _DEG - self.theta_trim_deg
+        theta = (state.theta_rad - self._theta_trim_rad) * _DEG
         stab = g.pitch_deg_per_deg * (theta - theta_ref) + g.pitch_rate_deg_per_deg_s * q
         return SurfaceCommand(self._clip(stab), self._clip(aileron), self._clip(rudder))
 
