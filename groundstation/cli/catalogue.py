@@ -230,9 +230,11 @@ def plot_manoeuvre(manoeuvre: Manoeuvre, path: str | Path, *, approval_state: st
 
     spec, ideal, executed = manoeuvre.spec, manoeuvre.ideal, manoeuvre.executed
     limit = spec.rate_limit_deg_s
-    fig = Figure(figsize=(10, 9), layout="constrained")
+    fig = Figure(figsize=(10, 9))
     FigureCanvasAgg(fig)
     ax_u, ax_rate, ax_spec = fig.subplots(3, 1)
+    # a fixed layout: constrained layout would measure every tick label once more (2x slower)
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.91, bottom=0.06, hspace=0.42)
     title = f"{spec.id}: {spec.label}\n{spec.content_hash[:23]}…"
     if approval_state:
         title += f"  [{approval_state}]"
