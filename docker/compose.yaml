@@ -3,7 +3,8 @@
 #     docker compose -f docker/compose.yaml up --build
 #
 # Then open http://127.0.0.1:8000/ (the console). Only the API port is published, and only
-# to 127.0.0.1 on the host. MAVLink (UDP 14550) stays on the private compose network.
+# to 127.0.0.1 on the host. MAVLink (UDP 14550) stays inside the service's network namespace,
+# which the SITL container shares.
 # For a real autopilot instead of the SITL see docker/README.md (compose.serial.yaml,
 # compose.udp.yaml).
 
@@ -48,17 +49,22 @@ services:
 
   sitl:
     <<: *hapgs-image
-    # The SITL sends its telemetry to the service and answers on the same socket.
+    # A separate container that shares the service's network namespace (a sidecar): the SITL
+    # talks MAVLink only to loopback, as it does everywhere else, and nothing of it is
+    # reachable from outside. It sends to the service's UDP 14550 and gets the commands back
+    # on the same socket.
+    network_mode: "service:service"
     command:
       - hapgs
       - sitl
       - --mavlink
-      - udpout:service:14550
+      - udpout:127.0.0.1:14550
     depends_on:
       service:
         condition: service_started
     healthcheck:
-      test: ["CMD", "python", "/app/docker/healthcheck.py", "udp-out", "--window-s", "1", "--min-datagrams", "10"]
+      # The SITL sends ~800 MAVLink datagrams/s, the service a few: 100 in 1 s means the SITL runs.
+      test: ["CMD", "python", "/app/docker/healthcheck.py", "udp-out", "--window-s", "1", "--min-datagrams", "100"]
       interval: 10s
       timeout: 4s
       start_period: 20s

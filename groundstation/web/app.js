@@ -188,7 +188,10 @@ hapgs.connectLive = function connectLive() {
     else if (msg.type === 'vehicle') {
       st.vehicle = msg;
       setPill('#link-indicator', !!msg.link_alive, msg.link_alive ? `link ${msg.mode || ''}` : 'NO LINK');
-    } else if (msg.type === 'envelope') st.envelope = msg;
+    } else if (msg.type === 'envelope') {
+      st.envelope = msg;
+      if (Array.isArray(msg.alerts)) hapgs.setActiveAlerts(msg.alerts);
+    }
     else if (msg.type === 'telemetry') st.telemetry = msg;
     else if (msg.type === 'alert') hapgs.addAlert(msg.alert);
     for (const cb of hapgs.listeners[msg.type] || []) {
@@ -204,27 +207,48 @@ hapgs.connectLive = function connectLive() {
 
 /* ------------------------------------------------------------------ alerts */
 
+/* Alert events arrive one by one ('alert'); the set active right now comes with every
+ * 'envelope' message, so an alert that cleared disappears from the banner. */
+hapgs.alertText = a => a.message || a.detail || '';
+
 hapgs.addAlert = function addAlert(alert) {
   if (!alert) return;
   const st = hapgs.state;
   st.alerts.unshift(alert);
   if (st.alerts.length > 500) st.alerts.length = 500;
-  if (alert.active) st.activeAlerts[alert.rule] = alert;
+  if (alert.active !== false) st.activeAlerts[alert.rule] = alert;
   else delete st.activeAlerts[alert.rule];
+  renderAlertBanner(alert.active !== false ? alert : null);
+};
+
+hapgs.setActiveAlerts = function setActiveAlerts(list) {
+  const st = hapgs.state;
+  const now = {};
+  for (const a of list) now[a.rule] = a;
+  st.activeAlerts = now;
+  renderAlertBanner(null);
+};
+
+let bannerHoldUntil = 0;
+function renderAlertBanner(fresh) {
+  const st = hapgs.state;
   const active = Object.values(st.activeAlerts);
   const count = $('#alert-count');
   count.textContent = String(active.length);
   count.hidden = active.length === 0;
   const banner = $('#alert-banner');
-  const show = alert.active ? alert : active[0];
+  // A new alert stays on the banner for at least 10 s, even when it clears at once (an abort).
+  if (fresh) bannerHoldUntil = performance.now() + 10000;
+  const show = fresh || active[0];
   if (show) {
-    banner.textContent = `${String(show.severity).toUpperCase()} ${show.rule}: ${show.detail}`;
+    banner.textContent = `${String(show.severity).toUpperCase()} ${show.rule}: ${hapgs.alertText(show)}`;
     banner.className = 'severity-' + show.severity;
+    banner.dataset.rule = show.rule;
     banner.hidden = false;
-  } else {
+  } else if (performance.now() > bannerHoldUntil) {
     banner.hidden = true;
   }
-};
+}
 
 /* ------------------------------------------------------------------ ABORT */
 

@@ -12,10 +12,11 @@
     const alerts = hapgs.state.alerts;
     if (!alerts.length) { $('#alerts-table').replaceChildren(el('tr', {}, el('td', {class: 'dim'}, 'no alerts since sign-in'))); return; }
     $('#alerts-table').replaceChildren(
-      el('tr', {}, ...['time (UTC)', 'rule', 'severity', 'state', 'detail'].map(h => el('th', {}, h))),
+      el('tr', {}, ...['time (UTC)', 'rule', 'severity', 'value', 'message'].map(h => el('th', {}, h))),
       ...alerts.map(a => el('tr', {class: 'severity-' + a.severity + (a.active ? ' active' : ''), dataset: {rule: a.rule}},
         el('td', {class: 'mono'}, alertTime(a)), el('td', {}, a.rule), el('td', {}, a.severity),
-        el('td', {}, a.active ? 'active' : 'cleared'), el('td', {}, a.detail))));
+        el('td', {}, a.value == null ? '' : `${hapgs.fmt(a.value, 2)} (limit ${hapgs.fmt(a.limit, 2)})`),
+        el('td', {}, hapgs.alertText(a)))));
   }
 
   hapgs.on('alert', () => { if (document.body.dataset.screen === 'alerts') renderAlerts(); });
@@ -29,14 +30,12 @@
     const entries = await api('GET', '/audit?limit=500');
     let shown = entries;
     if (!all && flight) {
-      const runs = await api('GET', `/runs?flight_id=${flight.id}&limit=1000`);
-      const targets = new Set([`flight:${flight.id}`, ...runs.map(r => `run:${r.id}`)]);
-      const opened = Date.parse(flight.opened_at);
-      const closed = flight.closed_at ? Date.parse(flight.closed_at) : Infinity;
-      // The flight's own records, plus what happened to the vehicle and the envelope while it was open.
-      shown = entries.filter(e => targets.has(e.target) ||
-        ((e.action.startsWith('vehicle.') || e.action.startsWith('envelope.') || e.action === 'abort') &&
-         Date.parse(e.at) >= opened && Date.parse(e.at) <= closed));
+      // The flight's trail: everything recorded while it was open (requests, run transitions,
+      // vehicle commands and acks, envelope alerts and aborts), plus its own records.
+      const opened = Date.parse(flight.opened_at) - 1000;
+      const closed = flight.closed_at ? Date.parse(flight.closed_at) + 1000 : Infinity;
+      shown = entries.filter(e => e.target === `flight:${flight.id}` ||
+        (Date.parse(e.at) >= opened && Date.parse(e.at) <= closed));
     }
     $('#audit-scope').textContent = !all && flight ? `flight ${flight.id} ${flight.name}` : 'all entries';
     $('#audit-table').replaceChildren(

@@ -8,15 +8,21 @@
   const PRESTART_V_STD_MAX_M_S = 0.3;
   const PRESTART_BANK_MAX_DEG = 2.0;
   const TABLE4 = {v_s_m_s: 6.5, v_o_min_m_s: 9.1, v_o_max_m_s: 11.0, v_ne_m_s: 14.5};
-  const MARGINS = [  // key, label, unit, scale of a "full" bar, warn below
-    ['v_s_m_s', 'V_TAS above V_S', 'm/s', 4.0, 1.0],
-    ['v_o_min_m_s', 'V_TAS above V_O,min', 'm/s', 1.5, 0.3],
-    ['v_o_max_m_s', 'V_TAS below V_O,max', 'm/s', 1.5, 0.3],
-    ['v_ne_m_s', 'V_TAS below V_NE', 'm/s', 5.0, 1.0],
-    ['phi_deg', 'bank to limit', 'deg', 7.0, 2.0],
-    ['nz', 'n_z to band edge', '–', 0.5, 0.1],
-    ['load_ratio', 'load to 50 % target', '–', 0.5, 0.1],
+  // One row per envelope rule: the service's margin keys (docs/api.md spelling as fallback),
+  // label, unit, the margin drawn as a full bar, and below what margin the row turns amber.
+  const MARGINS = [
+    [['v_s', 'v_s_m_s'], 'V_TAS above V_S', 'm/s', 4.0, 1.0],
+    [['v_o_min', 'v_o_min_m_s'], 'V_TAS above V_O,min', 'm/s', 1.5, 0.3],
+    [['v_o_max', 'v_o_max_m_s'], 'V_TAS below V_O,max', 'm/s', 1.5, 0.3],
+    [['v_ne', 'v_ne_m_s'], 'V_TAS below V_NE', 'm/s', 5.0, 1.0],
+    [['bank', 'phi_deg'], 'bank to limit', 'deg', 7.0, 2.0],
+    [['nz_min', 'nz'], 'n_z above its minimum', '–', 0.5, 0.1],
+    [['nz_max'], 'n_z below its maximum', '–', 0.5, 0.1],
+    [['load_ratio'], 'load to 50 % of target', '–', 0.5, 0.1],
+    [['telemetry'], 'telemetry age to timeout', 's', 1.0, 0.2],
+    [['heartbeat'], 'heartbeat age to timeout', 's', 3.0, 0.5],
   ];
+  const margin = (m, keys) => { for (const k of keys) if (m && m[k] != null) return m[k]; return null; };
   const vtas = [];          // [t_s, v] of the last 60 s
   let lastStrip = 0;
   let refusal = null;       // failed_checks of the last refused start
@@ -55,7 +61,7 @@
     hapgs.setEnabled($('#btn-start'), !!run && run.state === 'armed');
     const up = run && run.upload;
     $('#run-upload').textContent = up
-      ? `verified on the autopilot: ${up.remote_path}, ${up.bytes} bytes, CRC32 0x${(up.crc32 >>> 0).toString(16).padStart(8, '0')}, table ${String(up.table_sha256).slice(0, 16)}…` : '';
+      ? `verified on the autopilot: ${up.remote_path}, ${up.bytes} bytes, CRC32 ${typeof up.crc32 === 'number' ? '0x' + (up.crc32 >>> 0).toString(16).padStart(8, '0') : up.crc32}, table ${String(up.table_sha256).slice(0, 16)}…` : '';
     $('#run-history').replaceChildren(...(run ? run.history : []).map(h =>
       el('li', {}, `${hapgs.time(h.at)} ${h.state}`, h.by ? ` by ${h.by}` : '', h.reason ? ` — ${h.reason}` : '')));
     $('#prestart-refusal').hidden = !refusal;
@@ -93,17 +99,18 @@
   function renderChecks() {
     const st = hapgs.state, v = st.vehicle, env = st.envelope, tel = st.telemetry;
     const m = env && env.margins ? env.margins : {};
+    const lo = margin(m, ['v_o_min', 'v_o_min_m_s']), hi = margin(m, ['v_o_max', 'v_o_max_m_s']);
     const std = vStd(3.0);
     const active = Object.keys(st.activeAlerts);
     const checks = [
-      ['link_alive', v ? v.link_alive : null, v ? `heartbeat ${fmt(v.heartbeat_age_s, 1, 's')} ago` : 'no vehicle message yet'],
-      ['mode_hold', v ? v.mode === 'HOLD' : null, v ? `mode ${v.mode}, player ${v.player_state}` : '—'],
-      ['v_tas_in_band', m.v_o_min_m_s == null ? null : m.v_o_min_m_s >= 0 && m.v_o_max_m_s >= 0,
+      ['link', v ? v.link_alive : null, v ? `heartbeat ${fmt(v.heartbeat_age_s, 1, 's')} ago` : 'no vehicle message yet'],
+      ['mode', v ? v.mode === 'HOLD' : null, v ? `mode ${v.mode}, player ${v.player_state}` : '—'],
+      ['v_tas_band', lo == null || hi == null ? null : lo >= 0 && hi >= 0,
         tel ? `V_TAS ${fmt(tel.v_tas_m_s, 2, 'm/s')}` : '—'],
       ['v_tas_steady', std === null ? null : std <= PRESTART_V_STD_MAX_M_S, `σ(3 s) ${fmt(std, 2, 'm/s')} ≤ ${PRESTART_V_STD_MAX_M_S}`],
       ['wings_level', tel && tel.phi_deg != null ? Math.abs(tel.phi_deg) <= PRESTART_BANK_MAX_DEG : null,
         tel ? `φ ${fmt(tel.phi_deg, 1, '°')} (≤ ${PRESTART_BANK_MAX_DEG}°)` : '—'],
-      ['no_active_alert', active.length === 0, active.length ? active.join(', ') : 'none'],
+      ['no_alert', active.length === 0, active.length ? active.join(', ') : 'none'],
     ];
     $('#prestart').replaceChildren(...checks.map(([name, ok, detail]) =>
       el('li', {class: ok === null ? 'unknown' : ok ? 'pass' : 'fail', dataset: {check: name}},
@@ -115,7 +122,7 @@
   function limitsFrom(tel, m) {
     if (!tel || tel.v_tas_m_s == null || !m) return TABLE4;
     const v = tel.v_tas_m_s;
-    const pick = (key, sign) => (m[key] == null ? TABLE4[key] : v + sign * m[key]);
+    const pick = (key, sign) => { const d = margin(m, [key.replace('_m_s', ''), key]); return d == null ? TABLE4[key] : v + sign * d; };
     return {v_s_m_s: pick('v_s_m_s', -1), v_o_min_m_s: pick('v_o_min_m_s', -1), v_o_max_m_s: pick('v_o_max_m_s', 1), v_ne_m_s: pick('v_ne_m_s', 1)};
   }
 
@@ -125,11 +132,13 @@
     $('#env-status').textContent = status;
     $('#env-status').className = 'state env-' + status;
     const ttl = env ? env.time_to_limit_s : null;
-    $('#ttl').textContent = ttl == null ? 'time to limit: — (not approaching a limit)' : `time to limit: ${fmt(ttl, 1, 's')}${env.limit ? ` (${env.limit})` : ''}`;
+    $('#ttl').textContent = ttl == null || ttl > 600 ? 'time to limit: — (not approaching a limit)'
+      : `time to limit: ${fmt(ttl, 1, 's')}${env.limit ? ` (${env.limit})` : ''}`;
     $('#ttl').className = 'ttl' + (ttl != null && ttl < 5 ? ' urgent' : '');
     const m = env && env.margins ? env.margins : {};
-    $('#margins').replaceChildren(...MARGINS.map(([key, label, unit, scale, warn]) => {
-      const value = m[key];
+    $('#margins').replaceChildren(...MARGINS.map(([keys, label, unit, scale, warn]) => {
+      const value = margin(m, keys);
+      const key = keys[0];
       const cls = value == null ? 'unknown' : value < 0 ? 'beyond' : value < warn ? 'warn' : 'ok';
       const width = value == null ? 0 : Math.max(0, Math.min(1, value / scale)) * 100;
       return el('tr', {class: cls, dataset: {margin: key}},

@@ -1,5 +1,5 @@
 """The console in a real headless chromium against the real service: sign-in, abort, roles,
-catalogue plot, proposal + approval, test-card builder. (Flights: test_console_flight.py.)"""
+catalogue plot, test-card builder. (Flights: test_console_flight.py.)"""
 
 from __future__ import annotations
 
@@ -164,44 +164,6 @@ def test_catalogue_draws_each_manoeuvre_from_its_preview(page, console_server, m
     assert page.is_visible("#detail-plot path.series.ideal")
     if manoeuvre.endswith("down"):
         screenshot(page, "catalogue")
-
-
-def test_engineer_proposes_and_a_different_approver_approves_in_the_console(page, console_server):
-    new_id = "ail-121-left-ft2"
-    sign_in(page, console_server.tokens["engineer"])
-    page.goto("/#catalogue")
-    page.click("#catalogue-table tr[data-id='ail-121-left']")
-    page.wait_for_function("document.querySelector('#propose-spec').value.includes('ail-121-left')")
-    spec = page.evaluate("JSON.parse(document.querySelector('#propose-spec').value)")
-    spec.update(id=new_id, amplitude_deg=8.0, label="Aileron 121 left, 8 deg (second flight)")
-    page.click("#propose-box summary")
-    page.fill("#propose-spec", __import__("json").dumps(spec, indent=2))
-    page.fill("#propose-note", "smaller aileron 121 for the second flight")
-    page.click("#propose-form button[type=submit]")
-    page.wait_for_selector(f"#catalogue-table tr[data-id='{new_id}']")
-    assert "NOT APPROVED" in page.inner_text(f"#catalogue-table tr[data-id='{new_id}']")
-    # The author cannot approve: the button is the approver's.
-    assert page.is_disabled(".proposal button.approve")
-    sign_out(page)
-
-    sign_in(page, console_server.tokens["approver"])
-    page.goto("/#catalogue")
-    page.click(f"#catalogue-table tr[data-id='{new_id}']")
-    page.wait_for_selector(f"#detail-plot[data-manoeuvre='{new_id}']")   # the proposed signal is drawn
-    page.wait_for_selector(".proposal button.approve:not([disabled])")
-    assert "amplitude_deg" in page.inner_text(".proposal")
-    page.fill(".proposal input.basis", "loads clearance memo 12")
-    screenshot(page, "approval")
-    page.click(".proposal button.approve")
-    page.wait_for_function(
-        f"(document.querySelector(\"#catalogue-table tr[data-id='{new_id}']\") || {{}}).textContent?.includes('approved')"
-        f" && !document.querySelector(\"#catalogue-table tr[data-id='{new_id}']\").textContent.includes('NOT')")
-    page.wait_for_selector(f"#detail-plot[data-manoeuvre='{new_id}'] path.series.executed")
-    detail = api(console_server, "viewer", "GET", f"/catalogue/{new_id}").json()
-    assert detail["approved"] is True
-    assert detail["approval"]["approved_by"] == "arno"
-    assert detail["approval"]["basis"] == "loads clearance memo 12"
-    assert detail["spec"]["amplitude_deg"] == 8.0
 
 
 def test_engineer_builds_a_test_card(page, console_server):

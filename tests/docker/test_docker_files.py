@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from groundstation.cli import build_parser
+from sim_bridge.autopilot.transport import parse_connection as sitl_parse_connection
 from telemetry.transports import parse_connection
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -89,6 +91,16 @@ def assert_real_hapgs_command(argv: list[str]) -> None:
         if word.startswith("--"):
             option = word.split("=", 1)[0]
             assert option in text, f"`hapgs {' '.join(subcommand)}` has no option {option}"
+    # And the real parser accepts every value (types, choices such as --role, --host checks).
+    try:
+        build_parser().parse_args(argv[1:])
+    except SystemExit as exc:
+        raise AssertionError(f"`{' '.join(argv)}` is refused by the hapgs parser") from exc
+
+
+def compose_defaults(text: str) -> str:
+    """Replace compose's ``${VAR:-default}`` by its default, as on a host without VAR set."""
+    return re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", text)
 
 
 def published_ports(compose: dict) -> list[tuple[str, str]]:
@@ -193,8 +205,9 @@ def test_compose_has_the_service_and_a_separate_sitl(compose):
 def test_compose_publishes_only_the_api_port_on_loopback(compose):
     ports = published_ports(compose)
     assert ports == [("service", f"127.0.0.1:{API_PORT}:{API_PORT}")]
-    for svc in compose["services"].values():
-        assert "network_mode" not in svc, "host networking would publish everything"
+    # No host networking anywhere; the SITL only joins the service's own namespace.
+    modes = {name: svc.get("network_mode") for name, svc in compose["services"].items()}
+    assert modes == {"service": None, "sitl": "service:service"}
 
 
 def test_compose_services_are_non_root_with_health_checks(compose):
@@ -225,9 +238,11 @@ def test_compose_commands_are_real_and_wired_to_each_other(compose):
     assert_real_hapgs_command(service)
     assert_real_hapgs_command(sitl)
     listen = parse_connection(service[service.index("--mavlink") + 1])
-    talk = parse_connection(sitl[sitl.index("--mavlink") + 1])
     assert (listen.kind, listen.host) == ("udpin", "0.0.0.0")
-    assert (talk.kind, talk.host, talk.port) == ("udpout", "service", listen.port)
+    # The SITL's own parser accepts its connection (it allows loopback only, which works
+    # because the SITL container shares the service's network namespace).
+    scheme, host, port = sitl_parse_connection(sitl[sitl.index("--mavlink") + 1])
+    assert (scheme, host, port) == ("udpout", "127.0.0.1", listen.port)
     assert compose["services"]["sitl"]["depends_on"]["service"]["condition"] == "service_started"
     # The image's default command is the compose service command.
     cmd = [a for k, a in dockerfile_instructions((DOCKER / "Dockerfile").read_text()) if k == "CMD"][0]
@@ -242,9 +257,9 @@ def test_serial_override_passes_a_device_and_a_serial_connection():
     host_dev, _, container_dev = override["devices"][0].rpartition(":")
     assert container_dev == "/dev/autopilot" and "HAPGS_SERIAL" in host_dev
     assert "dialout" in override["group_add"]
-    argv = override["command"]
+    argv = [compose_defaults(a) for a in override["command"]]
     assert_real_hapgs_command(argv)
-    connection = argv[argv.index("--mavlink") + 1].replace("${HAPGS_BAUD:-57600}", "57600")
+    connection = argv[argv.index("--mavlink") + 1]
     endpoint = parse_connection(connection)
     assert (endpoint.kind, endpoint.device, endpoint.baud) == ("serial", "/dev/autopilot", 57600)
     assert "ports" not in override
@@ -265,8 +280,11 @@ def test_every_hapgs_command_in_the_docker_readme_is_real():
     for block in blocks:
         for line in block.replace("\\\n", " ").splitlines():
             words = shlex.split(line)
-            if "hapgs" in words and words[0] != "hapgs" and words[-1] != "hapgs:0.1.0":
-                commands.append(words[words.index("hapgs"):])
+            # `hapgs` as the program (not the value of --network/--name, not the last word)
+            starts = [i for i, w in enumerate(words[:-1])
+                      if w == "hapgs" and i > 0 and words[i - 1] not in ("--network", "--name")]
+            if starts:
+                commands.append(words[starts[0]:])
             for file in re.findall(r"docker/([\w.]+\.ya?ml)", line):
                 assert (DOCKER / file).is_file(), file
     assert len(commands) >= 3, commands
