@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import TABLE6, AircraftParams, default_params
+from .params import CALIBRATION, TABLE6, AircraftParams, default_params
 
 __all__ = ["STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES", "Entry", "LinearModel", "linear_model"]
 
@@ -92,7 +92,12 @@ def linear_model(column: str = "sitl", params: AircraftParams | None = None) -> 
     def put(mat: str, i: int, j: int, value: float, formula: str, source: str = "derived") -> None:
         key = f"{mat.lower()}_{i}_{j}"
         if key in TABLE6:
-            value, formula, source = t[key], "Table 6", src6
+            lin, est = TABLE6[key]
+            value, formula = t[key], f"Table 6 (linear {lin:g}, estimated {est:g})"
+            if column == "sitl":
+                source = "calibrated" if key in CALIBRATION else "Table 6 (linear)"
+            else:
+                source = src6
         if value == 0.0:
             return
         mats[mat][i - 1, j - 1] = value
@@ -190,3 +195,21 @@ def linear_model(column: str = "sitl", params: AircraftParams | None = None) -> 
     put("C", 17, 10, qs * cla * chi / (m * v), "q̄S C_Lα χ / (mV)")
     put("D", 17, 1, -qs * p.cl_stab / m, "−q̄S C_Lδ / m")
     return LinearModel(column, a, b, c, d, tuple(entries))
+
+
+def entry_table_markdown(column: str = "sitl", params: AircraftParams | None = None) -> str:
+    """Markdown table of every non-zero entry (name, meaning, formula, source, value).
+
+    ``docs/model.md`` embeds this table; a test checks it lists every entry.
+    """
+    lm = linear_model(column, params)
+    cols = {"A": STATE_NAMES, "B": INPUT_NAMES, "C": STATE_NAMES, "D": INPUT_NAMES}
+    rows = {"A": STATE_NAMES, "B": STATE_NAMES, "C": OUTPUT_NAMES, "D": OUTPUT_NAMES}
+    lines = ["| entry | ∂ row / ∂ column | formula | source | value |", "|---|---|---|---|---|"]
+    for e in lm.entries:
+        name = f"{e.matrix.lower()}_{e.row}_{e.col}"
+        out = rows[e.matrix][e.row - 1]
+        deriv = f"(d{out}/dt)" if e.matrix in "AB" else out
+        meaning = f"∂{deriv}/∂{cols[e.matrix][e.col - 1]}"
+        lines.append(f"| {name} | {meaning} | {e.formula} | {e.source} | {e.value:.6g} |")
+    return "\n".join(lines)
