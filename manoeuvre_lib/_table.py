@@ -19,6 +19,7 @@ Numbers are written with six decimals, lines end with ``\\n``, the file is UTF-8
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import re
 from collections.abc import Mapping
@@ -97,7 +98,8 @@ class Table:
         """The table as CSV: header ``t_s,stabiliser_deg,aileron_deg,rudder_deg`` and rows."""
         data = np.column_stack([self.t_s, self.stabiliser_deg, self.aileron_deg, self.rudder_deg])
         data = np.round(data, 6) + 0.0  # + 0.0 turns -0.0 into 0.0
-        rows = "\n".join(",".join(f"{v:.6f}" for v in row) for row in data)
+        row_format = "%.6f,%.6f,%.6f,%.6f"
+        rows = "\n".join(row_format % tuple(row) for row in data.tolist())
         return f"{TABLE_HEADER}\n{rows}\n"
 
     def to_file_bytes(self) -> bytes:
@@ -173,15 +175,7 @@ class Table:
         rows = [line for line in lines[index + 1 :] if line != ""]
         if len(rows) != samples:
             raise TableFormatError(f"samples = {samples} but the table has {len(rows)} rows", field="samples")
-        values = np.empty((len(rows), 4))
-        for i, row in enumerate(rows):
-            cells = row.split(",")
-            if len(cells) != 4:
-                raise TableFormatError(f"row {i} has {len(cells)} columns, expected 4", field="row")
-            try:
-                values[i] = [float(c) for c in cells]
-            except ValueError as exc:
-                raise TableFormatError(f"row {i} has a value that is not a number: {row[:60]!r}", field="row") from exc
+        values = _parse_rows(rows)
         if not np.all(np.isfinite(values)):
             raise TableFormatError("a value is not finite", field="row")
         expected_t = np.arange(len(rows)) / rate_hz
@@ -245,6 +239,27 @@ class Table:
                         f"{steps[worst] * self.rate_hz:.6g} deg/s, beyond rate_limit_deg_s = {limit_rate:g}",
                         field=name,
                     )
+
+
+def _parse_rows(rows: list[str]) -> NDArray[np.float64]:
+    """Rows of four numbers; on any problem, find and name the first bad row."""
+    if not rows:
+        return np.empty((0, 4))
+    try:
+        values = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+        if values.shape == (len(rows), 4):
+            return values
+    except ValueError:
+        pass
+    cells = [row.split(",") for row in rows]
+    for i, (row, parts) in enumerate(zip(rows, cells)):
+        if len(parts) != 4:
+            raise TableFormatError(f"row {i} has {len(parts)} columns, expected 4", field="row")
+        try:
+            [float(c) for c in parts]
+        except ValueError as exc:
+            raise TableFormatError(f"row {i} has a value that is not a number: {row[:60]!r}", field="row") from exc
+    return np.empty((0, 4))
 
 
 def _positive_float(meta: Mapping[str, str], key: str) -> float:
