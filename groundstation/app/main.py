@@ -40,6 +40,9 @@ def _make_vehicle(settings: Settings) -> Any | None:
 
 
 def _on_startup(services: Services) -> None:
+    hub = services.live
+    if services.vehicle is not None:
+        services.vehicle.attach(services.control, services.audit, hub)
     recovered = services.runs.recover_after_restart()
     if recovered and services.vehicle is not None:
         try:
@@ -50,10 +53,7 @@ def _on_startup(services: Services) -> None:
     services.audit.record("system", "service.start", result="ok",
                           recovered_runs=[r.id for r in recovered], open_flight=flight.id if flight else None,
                           vehicle_mode=services.settings.vehicle_mode)
-    hub = services.live
     services.runs.listeners.append(lambda run: hub.publish({"type": "run", "run": services.runs.public(run)}))
-    if services.vehicle is not None:
-        services.vehicle.attach(services.control, services.audit, hub)
 
 
 def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) -> FastAPI:

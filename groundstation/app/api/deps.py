@@ -21,15 +21,17 @@ __all__ = [
 _bearer = HTTPBearer(auto_error=False, description="token from `hapgs token create`")
 
 
-def get_services(request: Request) -> Services:
+async def get_services(request: Request) -> Services:
     return request.app.state.services
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+# the dependencies are async on purpose: each is a few microseconds (one indexed SQLite read),
+# far cheaper than the thread-pool hop FastAPI makes for a sync dependency
 ServicesDep = Annotated[Services, Depends(get_services)]
 
 
-def get_operator(
+async def get_operator(
     request: Request,
     services: ServicesDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
@@ -46,7 +48,7 @@ CurrentOperator = Annotated[Operator, Depends(get_operator)]
 def require_role(role: Role):
     """A dependency that lets ``role`` and higher through; ``403 forbidden`` otherwise."""
 
-    def dependency(operator: CurrentOperator) -> Operator:
+    async def dependency(operator: CurrentOperator) -> Operator:
         if operator.role < role:
             raise Forbidden(f"{operator.name!r} is {operator.role.name}; this needs {role.name} or higher")
         return operator

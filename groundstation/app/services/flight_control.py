@@ -112,7 +112,18 @@ class FlightControl:
         link = open_link(connection, heartbeat=True)
         if sitl is not None:
             wait_for_heartbeat(link, timeout_s=5.0)
-        return cls(link, sitl=sitl, abort_timeout_s=settings.abort_timeout_s)
+        control = cls(link, sitl=sitl, abort_timeout_s=settings.abort_timeout_s)
+        control.wait_link(timeout_s=3.0 if sitl is not None else 0.0)
+        return control
+
+    def wait_link(self, *, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until the command client has heard a heartbeat."""
+        deadline = time.monotonic() + timeout_s
+        while not self.link_alive():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.05)
+        return True
 
     def attach(self, control: Any, audit: Any, hub: Any) -> None:
         """Connect the run control (player/envelope events), the audit log and the live hub."""
@@ -150,7 +161,8 @@ class FlightControl:
         self._event("info", "upload.done", f"verified {report.manoeuvre_id}", remote_path=report.remote_path,
                     crc32=report.crc32, content_hash=report.content_hash)
         return {"remote_path": report.remote_path, "bytes": report.size_bytes, "crc32": f"0x{report.crc32:08x}",
-                "remote_crc32": f"0x{report.remote_crc32:08x}", "table_sha256": report.table_sha256,
+                "remote_crc32": f"0x{report.remote_crc32:08x}", "crc_verified": bool(report.verified),
+                "crc_algorithm": getattr(report, "crc_algorithm", None), "table_sha256": report.table_sha256,
                 "content_hash": report.content_hash, "manoeuvre_id": report.manoeuvre_id}
 
     def _command(self, name: str, call: Any) -> None:

@@ -20,12 +20,12 @@ def _version() -> str:
 
 
 @router.get("/health", response_model=Health, summary="Service health (no auth)")
-def health(services: ServicesDep) -> Health:
+async def health(services: ServicesDep) -> Health:
     vehicle = services.vehicle
     alive = bool(vehicle is not None and vehicle.link_alive())
     return Health(status="ok", version=_version(), vehicle_link=alive)
 
 
 @router.get("/me", response_model=Me, summary="Who the token belongs to")
-def me(operator: Viewer) -> Me:
+async def me(operator: Viewer) -> Me:
     return Me(name=operator.name, role=operator.role.name)

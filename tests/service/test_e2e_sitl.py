@@ -1,0 +1,199 @@
+"""End to end over UDP loopback against the embedded SITL (real time, real MAVLink, real MCAP)."""
+
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+
+import pytest
+from conftest import Api, TestClient
+from mcap.reader import make_reader
+
+from groundstation.app.core.config import Settings
+from groundstation.app.main import create_app
+
+pytestmark = pytest.mark.timeout(90)
+
+
+def wait_state(api: Api, run_id: int, states: set[str], timeout_s: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        run = api.get(f"/runs/{run_id}").json()
+        if run["state"] in states:
+            return run
+        time.sleep(0.1)
+    raise AssertionError(f"run {run_id} not in {states} after {timeout_s} s: {run}")
+
+
+def approve_change(api: Api, manoeuvre_id: str, **changes) -> str:
+    spec = api.get(f"/catalogue/{manoeuvre_id}").json()["spec"]
+    spec.update(changes)
+    proposal = api.post("/catalogue/proposals", "engineer", json={"spec": spec, "note": "e2e"}).json()
+    r = api.post(f"/catalogue/proposals/{proposal['proposal_id']}/approve", "approver",
+                 json={"basis": "e2e test approval", "content_hash": proposal["content_hash"]})
+    assert r.status_code == 200, r.text
+    return proposal["content_hash"]
+
+
+class VtasProbe:
+    """Tracks the vehicle's probe V_TAS (DEBUG_FLOAT_ARRAY FHP[0]) straight off the link."""
+
+    def __init__(self, link) -> None:
+        self.values: list[tuple[float, float]] = []  # (monotonic s, V_TAS m/s)
+        self.lock = threading.Lock()
+        self.unsubscribe = link.subscribe(self._on, types=("DEBUG_FLOAT_ARRAY",))
+
+    def _on(self, received) -> None:
+        if received.msg.array_id == 1:
+            with self.lock:
+                self.values.append((time.monotonic(), float(received.msg.data[0])))
+
+
+@pytest.fixture
+def sitl_settings(tmp_path) -> Settings:
+    return Settings(data_dir=tmp_path / "data", vehicle_mode="embedded")
+
+
+@pytest.fixture
+def sitl_api(sitl_settings, tokens):
+    with TestClient(create_app(sitl_settings)) as client:
+        yield Api(client, tokens)
+
+
+def test_approve_upload_verify_arm_start_complete_recorded(sitl_api: Api) -> None:
+    api = sitl_api
+    content_hash = approve_change(api, "stab-13211-short-up", amplitude_deg=4.0)
+    flight = api.post("/flights", json={"name": "FT-e2e", "metadata": {"site": "loopback"}}).json()
+    run = api.post("/runs", json={"manoeuvre_id": "stab-13211-short-up"}).json()
+    assert run["content_hash"] == content_hash
+    run = api.post(f"/runs/{run['id']}/upload").json()
+    assert run["state"] == "verified", run
+    assert run["upload"]["crc_verified"] is True  # the autopilot's CalcFileCRC32 matched our bytes
+    assert run["upload"]["content_hash"] == content_hash
+    assert [h["state"] for h in run["history"]] == ["planned", "uploading", "verified"]
+    assert api.post(f"/runs/{run['id']}/arm").json()["state"] == "armed"
+    with api.client.websocket_connect(f"/api/v1/live?token={api.tokens['viewer']}") as ws:
+        started = api.post(f"/runs/{run['id']}/start")
+        assert started.status_code == 200, started.text
+        seen: dict[str, list] = {}
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            message = ws.receive_json()
+            seen.setdefault(message["type"], []).append(message)
+            if message["type"] == "run" and message["run"] and message["run"]["state"] in ("completed", "aborted", "failed"):
+                break
+    final = api.get(f"/runs/{run['id']}").json()
+    assert final["state"] == "completed", final
+    assert {"hello", "run", "telemetry", "envelope"} <= set(seen)
+    v = [m["v_tas_m_s"] for m in seen["telemetry"] if m["v_tas_m_s"] is not None]
+    assert v and 8.0 < min(v) and max(v) < 12.5
+    assert all("margins" in m and "v_o_min" in m["margins"] for m in seen["envelope"])
+    assert api.post(f"/flights/{flight['id']}/close").status_code == 200
+    # the recording downloads and holds the flight metadata, MAVLink and the manoeuvre events
+    blob = api.get(f"/flights/{flight['id']}/recording")
+    assert blob.status_code == 200 and blob.headers["content-type"] == "application/octet-stream"
+    reader = make_reader(io.BytesIO(blob.content))
+    metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert metadata["flight"]["hapgs.flight_id"] == str(flight["id"]) and metadata["flight"]["site"] == "loopback"
+    topics: dict[str, int] = {}
+    events = []
+    for _, channel, message in reader.iter_messages():
+        topics[channel.topic] = topics.get(channel.topic, 0) + 1
+        if channel.topic == "/events":
+            events.append(message.data)
+    assert topics.get("/mavlink/raw", 0) > 500
+    assert any(b"manoeuvre.start" in e for e in events) and any(b"manoeuvre.end" in e for e in events)
+    # every command sent to the vehicle is in the audit log
+    commands = [e["detail"].get("command") for e in api.get("/audit", params={"action": "vehicle.command_sent",
+                                                                              "limit": 1000}).json()]
+    assert {"VERIFY", "ARM", "START"} <= set(commands)
+
+
+def test_over_strong_stabiliser_input_is_aborted_by_the_envelope_watch(sitl_api: Api) -> None:
+    api = sitl_api
+    services = api.client.app.state.services
+    rules = services.vehicle.rules
+    # stronger and longer than Table 5 allows (2 deg / 1 s is the long 13211): test-only approval
+    approve_change(api, "stab-13211-long-up", amplitude_deg=4.0, base_duration_s=1.2)
+    api.post("/flights", json={"name": "FT-overstrong"})
+    run = api.post("/runs", json={"manoeuvre_id": "stab-13211-long-up"}).json()
+    assert api.post(f"/runs/{run['id']}/upload").json()["state"] == "verified"
+    assert api.post(f"/runs/{run['id']}/arm").json()["state"] == "armed"
+    probe = VtasProbe(services.vehicle.link)
+    try:
+        assert api.post(f"/runs/{run['id']}/start").status_code == 200
+        final = wait_state(api, run["id"], {"completed", "aborted", "failed"}, timeout_s=30)
+        time.sleep(3.0)  # keep watching the recovery after the abort
+    finally:
+        probe.unsubscribe()
+    assert final["state"] == "aborted", final
+    assert final["reason"].startswith("envelope:"), final
+    status = services.vehicle.monitor.abort_status
+    assert status is not None and "V_TAS" in status.abort_reason
+    low, high = rules.v_o_min_m_s - rules.band_tolerance_m_s, rules.v_o_max_m_s + rules.band_tolerance_m_s
+    with probe.lock:
+        before = [v for t, v in probe.values if t <= status.t_s]
+        after = [v for t, v in probe.values if t > status.t_s]
+    # aborted before V_TAS left the band by more than the tolerance ...
+    assert low < min(before) and max(before) < high, (min(before), max(before))
+    assert low < status.values["v_tas_m_s"] < high
+    # ... and the recovery never gets near V_S or V_NE
+    assert rules.v_s_m_s + 1.0 < min(after) and max(after) < rules.v_ne_m_s - 1.0, (min(after), max(after))
+    entries = api.get("/audit", params={"action": "envelope.abort"}).json()
+    assert entries and entries[0]["actor"] == "envelope"
+
+
+def test_start_refused_when_prestart_checks_fail_names_the_check(tmp_path, tokens) -> None:
+    from groundstation.envelope import EnvelopeRules
+    from groundstation.app.services.flight_control import FlightControl, start_embedded_sitl, wait_for_heartbeat
+    from telemetry.link import open_link
+
+    sitl = start_embedded_sitl()
+    host, port = sitl.local_address
+    link = open_link(f"udpout:{host}:{port}", heartbeat=True)
+    wait_for_heartbeat(link, timeout_s=5.0)
+    # a band the trimmed aircraft (10 m/s) is not in: the V_TAS check must fail
+    vehicle = FlightControl(link, sitl=sitl, rules=EnvelopeRules(v_o_min_m_s=10.5, v_o_max_m_s=12.0))
+    assert vehicle.wait_link(timeout_s=5.0)
+    settings = Settings(data_dir=tmp_path / "data", vehicle_mode="connect", mavlink="(injected)")
+    with TestClient(create_app(settings, vehicle=vehicle)) as client:
+        api = Api(client, tokens)
+        api.post("/flights", json={"name": "FT"})
+        run_id = api.post("/runs", json={"manoeuvre_id": "ail-121-left"}).json()["id"]
+        assert api.post(f"/runs/{run_id}/upload").json()["state"] == "verified"
+        assert api.post(f"/runs/{run_id}/arm").json()["state"] == "armed"
+        r = api.post(f"/runs/{run_id}/start")
+        assert r.status_code == 409, r.text
+        body = r.json()
+        assert body["error"] == "prestart_failed"
+        assert "v_tas_band" in [c["check"] for c in body["failed_checks"]]
+        assert "v_tas_band" in body["detail"]
+        assert api.get(f"/runs/{run_id}").json()["state"] == "armed"
+        sent = [e["detail"].get("command") for e in api.get("/audit", params={"action": "vehicle.command_sent"}).json()]
+        assert "START" not in sent
+
+
+def test_restart_mid_flight_fails_the_run_and_aborts_the_vehicle(sitl_settings, tokens) -> None:
+    with TestClient(create_app(sitl_settings)) as client:
+        api = Api(client, tokens)
+        api.post("/flights", json={"name": "FT"})
+        run_id = api.post("/runs", json={"manoeuvre_id": "rud-doublet-short-left"}).json()["id"]
+        assert api.post(f"/runs/{run_id}/upload").json()["state"] == "verified"
+        assert api.post(f"/runs/{run_id}/arm").json()["state"] == "armed"
+    with TestClient(create_app(sitl_settings)) as client:
+        api = Api(client, tokens)
+        run = api.get(f"/runs/{run_id}").json()
+        assert run["state"] == "failed" and run["interrupted"] and run["reason"] == "interrupted by service restart"
+        flight = api.get("/flights/1").json()
+        assert flight["state"] == "open" and flight["recording"]["files"] == ["flight-1.mcap", "flight-1-1.mcap"]
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            sent = [e["detail"].get("command") for e in
+                    api.get("/audit", params={"action": "vehicle.command_sent", "limit": 1000}).json()]
+            if "ABORT" in sent:
+                break
+            time.sleep(0.1)
+        assert "ABORT" in sent
+        json.dumps(run)
