@@ -120,6 +120,16 @@ class ManoeuvreSpec:
     fade_s: float | None = None
     label: str = ""
 
+    def __post_init__(self) -> None:
+        # Normalise what is unambiguous (a surface name, a list of factors); everything else
+        # is left for validate_spec to judge, so that a bad spec can still be built and named.
+        try:
+            object.__setattr__(self, "surface", Surface(self.surface))
+        except ValueError:
+            pass
+        if isinstance(self.step_factors, list):
+            object.__setattr__(self, "step_factors", tuple(self.step_factors))
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict with every field (``None`` for unused ones), keys in field order."""
         out: dict[str, Any] = {}

@@ -226,3 +226,14 @@ def test_reapproved_catalogue_written_and_read_back(tmp_path, catalogue):
         version="v3",
     )
     assert len(load_catalogue(_write(tmp_path, catalogue_to_toml(renewed))).approved()) == 20
+
+
+def test_spec_built_with_plain_strings_equals_the_catalogue_one(catalogue):
+    spec = catalogue["ail-121-left"].spec
+    plain = type(spec)(**{**spec.to_dict(), "surface": "aileron"})
+    assert plain.surface is Surface.AILERON
+    assert plain == spec and plain.content_hash == spec.content_hash
+    factors = type(spec)(id="m-3211-down", surface="stabiliser", kind="multistep", amplitude_deg=2.0,
+                         direction="down", pattern="3211", base_duration_s=1.0, step_factors=[0.8, -1.2, 1.1, -1.1])
+    assert factors.step_factors == (0.8, -1.2, 1.1, -1.1)
+    hash(factors)
