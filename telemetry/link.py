@@ -48,6 +48,7 @@ __all__ = [
     "open_link",
     "MavlinkLink",
     "LinkTimeout",
+    "PendingMessage",
     "LinkError",
     "NoPeerError",
     "ConnectionStringError",
@@ -195,30 +196,58 @@ class MavlinkLink:
         return unsubscribe
 
     def wait_for(
-        self, message_type: str | Iterable[str], *, timeout_s: float, condition: Callable[[Any], bool] | None = None
+        self,
+        message_type: str | Iterable[str],
+        *,
+        timeout_s: float,
+        condition: Callable[[Any], bool] | None = None,
+        since_ns: int | None = None,
     ) -> ReceivedMessage:
         """Block until a message of ``message_type`` (for which ``condition(msg)`` holds) arrives.
 
-        Only messages decoded after the call count. Raises :class:`LinkTimeout` after
-        ``timeout_s`` seconds, naming the type; never returns ``None``.
+        Parameters
+        ----------
+        message_type : str or iterable of str
+            Message name(s), e.g. ``"COMMAND_ACK"``.
+        timeout_s : float
+            Give up after this many seconds with :class:`LinkTimeout` (never returns ``None``).
+        condition : callable, optional
+            ``condition(msg) -> bool`` on the pymavlink message.
+        since_ns : int, optional
+            Also accept the newest already-decoded message of that type if it was received at
+            or after this UTC time (``time.time_ns()`` taken *before* sending a request), so a
+            reply that beat the call is not missed. Without it only later messages count; or
+            use :meth:`expect` to subscribe before sending.
         """
-        found: list[ReceivedMessage] = []
-        event = threading.Event()
+        with self.expect(message_type, condition=condition, since_ns=since_ns) as pending:
+            pass
+        return pending.result(timeout_s=timeout_s)
 
-        def check(received: ReceivedMessage) -> None:
-            if found:
-                return
-            if condition is None or condition(received.msg):
-                found.append(received)
-                event.set()
+    def expect(
+        self, message_type: str | Iterable[str], *, condition: Callable[[Any], bool] | None = None, since_ns: int | None = None
+    ) -> "PendingMessage":
+        """Start listening for a message now; collect it later with ``.result(timeout_s=...)``.
 
-        unsubscribe = self.subscribe(check, types=message_type)
-        try:
-            if not event.wait(timeout_s):
-                raise LinkTimeout(f"no {message_type} {'matching the condition ' if condition else ''}within {timeout_s:g} s")
-        finally:
-            unsubscribe()
-        return found[0]
+        Examples
+        --------
+        >>> link = open_link("udpin:127.0.0.1:0")
+        >>> with link.expect("COMMAND_ACK", condition=lambda m: m.command == 31012) as ack:
+        ...     pass  # link.send(start_command) goes here
+        >>> try:
+        ...     ack.result(timeout_s=0.01)
+        ... except LinkTimeout as exc:
+        ...     print(exc)
+        no COMMAND_ACK matching the condition within 0.01 s
+        >>> link.close()
+        """
+        pending = PendingMessage(message_type, condition)
+        pending._unsubscribe = self.subscribe(pending._offer, types=message_type)
+        if since_ns is not None:
+            for name in ([message_type] if isinstance(message_type, str) else list(message_type)):
+                last = self._last.get(name)
+                if last is not None and last.recv_time_ns >= since_ns:
+                    pending._offer(last)
+        return pending
 
     def last(self, message_type: str) -> ReceivedMessage | None:
         """The newest message of ``message_type`` decoded so far, or ``None``."""
@@ -506,6 +535,41 @@ class MavlinkLink:
             clock = self._clocks[key] = OffsetEstimator()
             self._primary = self._primary or key
         clock.add_timesync(msg.ts1, msg.tc1, recv_ns)
+
+
+class PendingMessage:
+    """A message :meth:`MavlinkLink.expect` is waiting for."""
+
+    def __init__(self, message_type: str | Iterable[str], condition: Callable[[Any], bool] | None) -> None:
+        self._type = message_type if isinstance(message_type, str) else "/".join(message_type)
+        self._condition = condition
+        self._found: list[ReceivedMessage] = []
+        self._event = threading.Event()
+        self._unsubscribe: Unsubscribe = lambda: None
+
+    def _offer(self, received: ReceivedMessage) -> None:
+        if self._found:
+            return
+        if self._condition is None or self._condition(received.msg):
+            self._found.append(received)
+            self._event.set()
+            self._unsubscribe()
+
+    def __enter__(self) -> "PendingMessage":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        return None
+
+    def result(self, *, timeout_s: float) -> ReceivedMessage:
+        """The message, or :class:`LinkTimeout` after ``timeout_s`` seconds."""
+        try:
+            if not self._event.wait(timeout_s):
+                condition = "matching the condition " if self._condition else ""
+                raise LinkTimeout(f"no {self._type} {condition}within {timeout_s:g} s")
+        finally:
+            self._unsubscribe()
+        return self._found[0]
 
 
 def _without(callbacks: tuple[Callable[..., None], ...], callback: Callable[..., None]) -> tuple[Callable[..., None], ...]:

@@ -34,10 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
+import io
 
 from telemetry.channels import ChannelMap
 from telemetry.link_api import ReceivedMessage, Unsubscribe
+from telemetry.mcap_writer import FastMcapWriter
 from telemetry.recording_errors import RecorderDiskError
 from telemetry.schemas import LOG_LEVELS, ProtoCodec, array_codec, event_codec, mavlink_codec
 
@@ -93,7 +94,9 @@ class McapRecorder:
     ) -> None:
         self.path = Path(output) if isinstance(output, (str, Path)) else None
         self._stream = open(self.path, "wb") if self.path is not None else output  # noqa: SIM115
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        if isinstance(self._stream, io.RawIOBase):
+            self._stream = io.BufferedWriter(self._stream)
+        self._writer = FastMcapWriter(self._stream, chunk_size=chunk_size)
         self._writer.start(profile=PROFILE, library="hapgs telemetry")
         self._flush_interval_ns = int(flush_interval_s * 1e9)
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -203,7 +206,7 @@ class McapRecorder:
             except OSError as exc:
                 self.error = RecorderDiskError(f"could not finish {self.path or 'recording'}: {exc}")
                 self.error.__cause__ = exc
-        if self.path is not None:
+        if self.path is not None or isinstance(self._stream, io.BufferedWriter):
             try:
                 self._stream.close()
             except OSError:

@@ -57,10 +57,10 @@ def test_garbage_truncated_bad_crc_and_unknown_ids_are_counted_not_fatal(udp_lin
 def test_sequence_gaps_duplicates_reordering_and_backward_time(udp_link, vehicle):
     frames = [vehicle.frame(attitude(100 * i)) for i in range(10)]
     order = [0, 1, 2, 4, 3, 5, 5, 8, 9]   # 3 late, 5 twice, 6 and 7 never
-    for i in order:
-        vehicle.send_raw(frames[i])
     delivered = []
     udp_link.subscribe(delivered.append)
+    for i in order:
+        vehicle.send_raw(frames[i])
     udp_link.flush()
     src = udp_link.stats().sources[(1, 1)]
     assert src.packets == 9
@@ -100,8 +100,15 @@ def test_udpout_link_talks_to_a_listening_vehicle():
         data, peer = server.recvfrom(1000)
         assert new_codec(1, 1).parse_buffer(data)[0].get_type() == "PING"
         codec = new_codec(1, 1)
+        before = time.time_ns()
         server.sendto(bytes(attitude(7).pack(codec)), peer)
-        assert link.wait_for("ATTITUDE", timeout_s=2.0).msg.time_boot_ms == 7
+        time.sleep(0.2)  # the reply is decoded before we ask for it: since_ns still finds it
+        assert link.wait_for("ATTITUDE", timeout_s=2.0, since_ns=before).msg.time_boot_ms == 7
+        with pytest.raises(LinkTimeout):
+            link.wait_for("ATTITUDE", timeout_s=0.2)  # without since_ns only newer messages count
+        with link.expect("ATTITUDE", condition=lambda m: m.time_boot_ms == 8) as pending:
+            server.sendto(bytes(attitude(8).pack(codec)), peer)
+        assert pending.result(timeout_s=2.0).msg.time_boot_ms == 8
     finally:
         link.close()
         server.close()
