@@ -64,6 +64,8 @@ class TelemetryBuilder:
 
     def __init__(self, arrays: Sequence[ArraySpec]) -> None:
         self.arrays = list(arrays)
+        self._layout = [(a.array_id, a.name[:10].encode("ascii", "replace"),
+                         [(c.index, c.name) for c in a.channels if 0 <= c.index < 58]) for a in self.arrays]
 
     @staticmethod
     def time_boot_ms(s: AircraftState) -> int:
@@ -131,15 +133,16 @@ class TelemetryBuilder:
             "surf.cmd_rudder": command.rudder_deg, "surf.act_stabiliser": s.surfaces.stabiliser_deg,
             "surf.act_aileron": s.surfaces.aileron_deg, "surf.act_rudder": s.surfaces.rudder_deg,
         }
+        time_usec = self.time_usec(s)
         out = []
-        for array in self.arrays:
+        for array_id, name, channels in self._layout:
             data = [0.0] * 58
-            for channel in array.channels:
-                if channel.index < 58:
-                    value = overrides.get(channel.name)
-                    data[channel.index] = value if value is not None else _get(sensors, channel.name, math.nan)
-            out.append(mavlink.MAVLink_debug_float_array_message(
-                self.time_usec(s), array.name[:10].encode("ascii", "replace"), array.array_id, data))
+            for index, channel in channels:
+                value = overrides.get(channel)
+                if value is None:
+                    value = sensors.get(channel, math.nan)
+                data[index] = value
+            out.append(mavlink.MAVLink_debug_float_array_message(time_usec, name, array_id, data))
         return out
 
     def named_int(self, s: AircraftState, name: str, value: int) -> object:

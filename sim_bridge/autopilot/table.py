@@ -15,6 +15,7 @@ from __future__ import annotations
 import enum
 import hashlib
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,6 +125,9 @@ def parse_and_verify(data: bytes, limits: TableLimits) -> OnboardTable:
     for name, row in (("first", deflections[0]), ("last", deflections[-1])):
         if np.any(row != 0.0):
             raise _fail(Reason.FORMAT, f"{name} row must be at trim (all zero), got {row.tolist()}")
+    content_hash = meta.get("content_hash", "")
+    if not re.fullmatch(r"sha256:[0-9a-f]{64}", content_hash):
+        raise _fail(Reason.FORMAT, "content_hash must be 'sha256:<64 hex>'")
     rate_limit = min(limits.rate_limit_deg_s, _number(meta, "rate_limit_deg_s"))
     max_step = rate_limit / rate_hz + _STEP_TOLERANCE_DEG
     steps = np.abs(np.diff(deflections, axis=0))
@@ -137,9 +141,6 @@ def parse_and_verify(data: bytes, limits: TableLimits) -> OnboardTable:
         peak = float(np.max(np.abs(deflections[:, column])))
         if peak > bound + 1e-9:
             raise _fail(Reason.POSITION_LIMIT, f"{name} reaches {peak:.3f} deg, limit {bound:g} deg")
-    content_hash = meta.get("content_hash", "")
-    if not content_hash.startswith("sha256:") or len(content_hash) != 71:
-        raise _fail(Reason.FORMAT, "content_hash must be 'sha256:<64 hex>'")
     return OnboardTable(meta.get("manoeuvre_id", ""), content_hash, actual_sha, rate_hz, deflections)
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 from sim_bridge.api import AircraftState, Simulator, SurfaceCommand
 from sim_bridge.autopilot.commands import CommandHandler
+from sim_bridge.autopilot.framing import pack_frame
 from sim_bridge.autopilot.ftp_server import FtpServer
 from sim_bridge.autopilot.messages import TelemetryBuilder, channel_map_json
 from sim_bridge.autopilot.params import ParameterError, ParameterTable
@@ -126,9 +127,9 @@ class VehicleCore:
     # -- output ---------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
         """Pack ``msg`` with our ids and queue it for the transports."""
-        frame = msg.pack(self._codec)
+        frame = pack_frame(msg, self._codec)
         self._codec.seq = (self._codec.seq + 1) % 256
-        self._out.append(bytes(frame))
+        self._out.append(frame)
         self.counters["tx_frames"] += 1
 
     def take_output(self) -> list[bytes]:

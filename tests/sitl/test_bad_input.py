@@ -33,9 +33,9 @@ def _wait_counter(vehicle, name, value, timeout_s=3.0):
 
 
 def _still_alive(gcs):
+    since = gcs.count("PARAM_VALUE")
     gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"HPG_VS", -1))
-    assert gcs.wait_for("PARAM_VALUE", lambda m: m.param_id == "HPG_VS", since=gcs.count("PARAM_VALUE")).param_value \
-        == 6.5
+    assert gcs.wait_for("PARAM_VALUE", lambda m: m.param_id == "HPG_VS", since=since).param_value == 6.5
 
 
 def test_garbage_bad_crc_unknown_id_are_counted_and_skipped(setup):

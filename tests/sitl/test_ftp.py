@@ -214,3 +214,21 @@ def test_pymavlink_mavftp_list_get_put_crc(vehicle_factory, tmp_path, caplog):
         assert client.cmd_rm(["/hapgs/nothing"]).error_code == mavftp.FtpError.FileNotFound
     finally:
         master.close()
+
+
+def test_fast_framing_matches_pymavlink_bytes():
+    """The vehicle's framing is byte-identical to pymavlink's own ``pack``."""
+    from sim_bridge.autopilot.framing import pack_frame
+    from telemetry.mavlink import new_codec
+
+    ours, theirs = new_codec(1, 1), new_codec(1, 1)
+    messages = [
+        mavlink.MAVLink_debug_float_array_message(123, b"FHP", 1, [1.5, -2.0] + [0.0] * 56),
+        mavlink.MAVLink_debug_float_array_message(5, b"ZERO", 9, [0.0] * 58),
+        mavlink.MAVLink_heartbeat_message(1, 0, 0, 0, 4, 3),
+        mavlink.MAVLink_file_transfer_protocol_message(0, 255, 190, FtpPayload(3, 1, Opcode.ACK, 2).pack()),
+        mavlink.MAVLink_highres_imu_message(1, *[0.5] * 13, 7),
+    ]
+    for seq, msg in enumerate(messages):
+        ours.seq = theirs.seq = seq
+        assert pack_frame(msg, ours) == bytes(msg.pack(theirs))
