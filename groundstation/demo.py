@@ -1,0 +1,396 @@
+"""The one-command demo flight: SITL + service on loopback, a whole card through the real path.
+
+:func:`run_demo` starts the ground-station service (uvicorn, in a thread) with its embedded
+SITL, and flies a test card exactly as a test director would through the HTTP API: open a
+flight (MCAP recording), then per entry create a run, upload over MAVLink FTP, let the
+autopilot verify, arm, start once the pre-start checks pass, and follow it to its end under
+the envelope watch. Afterwards it exports the per-manoeuvre slices, draws one figure per
+manoeuvre in the style of the paper's Figures 5–8, writes a Rerun ``.rrd`` and returns the
+summary (peaks against the Table 4 limits and the outcome of each run).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DemoResult", "ManoeuvreOutcome", "run_demo", "format_summary", "slice_plot_channels"]
+
+G0_M_S2 = 9.80665
+TERMINAL_STATES = frozenset({"completed", "aborted", "failed"})
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ManoeuvreOutcome:
+    """One flown card entry: run id and state, its peaks and the figure drawn of it."""
+
+    manoeuvre_id: str
+    run_id: int
+    state: str
+    reason: str | None
+    peaks: dict[str, Any] = field(default_factory=dict)
+    plot: Path | None = None
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """Where the demo put its files, and what happened to each manoeuvre."""
+
+    out_dir: Path
+    recording: Path
+    rrd: Path | None
+    export_dir: Path
+    summary_csv: Path
+    outcomes: tuple[ManoeuvreOutcome, ...]
+
+
+class DemoError(RuntimeError):
+    """The demo could not fly (service, link or API failure); the message says where."""
+
+
+class _Service:
+    """uvicorn serving ``app`` on 127.0.0.1 with an OS-chosen port, in a background thread."""
+
+    def __init__(self, app: Any) -> None:
+        import uvicorn
+
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind(("127.0.0.1", 0))
+        self.port = self._sock.getsockname()[1]
+        config = uvicorn.Config(app, log_level="warning", lifespan="on")
+        self._server = uvicorn.Server(config)
+        self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self._sock]},
+                                        name="hapgs-demo-service", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def start(self, *, timeout_s: float = 30.0) -> None:
+        self._thread.start()
+        deadline = time.monotonic() + timeout_s
+        while not self._server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                raise DemoError("the ground-station service did not start")
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        self._server.should_exit = True
+        self._thread.join(timeout=15.0)
+        self._sock.close()
+
+
+class _Api:
+    """Tiny typed wrapper over the service's HTTP API (docs/api.md)."""
+
+    def __init__(self, base_url: str, token: str) -> None:
+        import httpx
+
+        self._client = httpx.Client(base_url=f"{base_url}/api/v1", timeout=60.0,
+                                    headers={"Authorization": f"Bearer {token}"})
+
+    def call(self, method: str, path: str, **kwargs: Any) -> tuple[int, Any]:
+        response = self._client.request(method, path, **kwargs)
+        try:
+            body = response.json()
+        except ValueError:
+            body = response.text
+        return response.status_code, body
+
+    def ok(self, method: str, path: str, **kwargs: Any) -> Any:
+        status, body = self.call(method, path, **kwargs)
+        if status >= 400:
+            raise DemoError(f"{method} {path} answered {status}: {body}")
+        return body
+
+    def close(self) -> None:
+        self._client.close()
+
+
+def _make_token(data_dir: Path, name: str, role: str) -> str:
+    from groundstation.app.db import Database
+    from groundstation.app.services.tokens import TokenStore
+
+    db = Database(data_dir / "hapgs.sqlite3")
+    try:
+        return TokenStore(db).create(name, role)
+    finally:
+        db.close()
+
+
+def _wait_vehicle(api: _Api, *, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status, body = api.call("GET", "/health")
+        if status == 200 and isinstance(body, dict) and body.get("vehicle_link"):
+            return
+        time.sleep(0.2)
+    raise DemoError(f"no vehicle link after {timeout_s:.0f} s")
+
+
+def _fly_entry(api: _Api, body: dict[str, Any], *, progress: Progress, start_timeout_s: float) -> dict[str, Any]:
+    run = api.ok("POST", "/runs", json=body)
+    run_id = run["id"]
+    label = run["manoeuvre_id"]
+    progress(f"  {label}: run {run_id} planned; uploading over MAVLink FTP")
+    status, run = api.call("POST", f"/runs/{run_id}/upload")
+    if status >= 400:
+        progress(f"  {label}: upload refused: {run}")
+        return api.ok("GET", f"/runs/{run_id}")
+    upload = run.get("upload") or {}
+    progress(f"  {label}: verified by the autopilot (crc32 {upload.get('crc32')}, {upload.get('bytes')} bytes)")
+    api.ok("POST", f"/runs/{run_id}/arm")
+    deadline = time.monotonic() + start_timeout_s
+    reported: set[str] = set()
+    while True:
+        status, answer = api.call("POST", f"/runs/{run_id}/start")
+        if status < 400:
+            break
+        if not (isinstance(answer, dict) and answer.get("error") == "prestart_failed"):
+            raise DemoError(f"start of run {run_id} refused: {answer}")
+        failing = ", ".join(sorted(c.get("check", "?") for c in answer.get("failed_checks", [])))
+        if failing not in reported:
+            progress(f"  {label}: waiting for pre-start checks ({failing})")
+            reported.add(failing)
+        if time.monotonic() > deadline:
+            api.call("POST", "/abort", json={"reason": "demo: pre-start checks never passed"})
+            raise DemoError(f"pre-start checks of run {run_id} still failing after {start_timeout_s:.0f} s: {failing}")
+        time.sleep(0.5)
+    progress(f"  {label}: running")
+    while True:
+        run = api.ok("GET", f"/runs/{run_id}")
+        if run["state"] in TERMINAL_STATES:
+            break
+        time.sleep(0.2)
+    progress(f"  {label}: {run['state']}" + (f" ({run['reason']})" if run.get("reason") else ""))
+    return run
+
+
+def slice_plot_channels(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Map an export slice's u/z columns to the plot's channel names and units (deg, deg/s, –).
+
+    Parameters
+    ----------
+    columns : mapping of export column → ndarray
+        As in :class:`telemetry.export.SliceTable.columns` (``z_q_rad_s``, ``z_az_m_s2``, ...).
+
+    Returns
+    -------
+    dict
+        ``u_*_deg``, ``v_tas_m_s``, ``alpha_deg``, ``beta_deg``, ``p/q/r_deg_s``,
+        ``phi_deg``, ``theta_deg``, ``nz`` and ``load_ratio`` where available.
+    """
+    out: dict[str, np.ndarray] = {}
+    for name in ("u_stabiliser_deg", "u_aileron_deg", "u_rudder_deg"):
+        if name in columns:
+            out[name] = columns[name]
+    renames = {"z_v_tas_m_s": "v_tas_m_s", "z_alpha_deg": "alpha_deg", "z_beta_deg": "beta_deg"}
+    for source, target in renames.items():
+        if source in columns:
+            out[target] = columns[source]
+    for axis in ("p", "q", "r"):
+        if f"z_{axis}_rad_s" in columns:
+            out[f"{axis}_deg_s"] = np.degrees(columns[f"z_{axis}_rad_s"])
+    for angle in ("phi", "theta"):
+        if f"z_{angle}_rad" in columns:
+            out[f"{angle}_deg"] = np.degrees(columns[f"z_{angle}_rad"])
+    if "air.nz" in columns:
+        out["nz"] = columns["air.nz"]
+    elif "z_az_m_s2" in columns:
+        out["nz"] = -columns["z_az_m_s2"] / G0_M_S2
+    for candidate in ("loads.ratio_max", "load_ratio"):
+        if candidate in columns:
+            out["load_ratio"] = columns[candidate]
+            break
+    return out
+
+
+def _surface_of(manoeuvre_id: str) -> str:
+    prefix = manoeuvre_id.split("-", 1)[0]
+    return {"stab": "stabiliser", "ail": "aileron", "rud": "rudder"}.get(prefix, "stabiliser")
+
+
+def _finite(value: Any) -> float | None:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
+def format_summary(outcomes: Sequence[ManoeuvreOutcome]) -> str:
+    """A fixed-width table: per manoeuvre the outcome and its peaks against the limits.
+
+    Limits: V_TAS inside V_O (9.1–11.0 m/s, Table 4), |Φ| < 7°, n_z 0.75–1.25 (section 5),
+    loads below 50 % of target (section 4.1).
+    """
+    header = f"{'manoeuvre':26s} {'outcome':10s} {'V_TAS min':>9s} {'V_TAS max':>9s} {'|phi| max':>9s} {'n_z min':>7s} {'n_z max':>7s} {'load max':>8s}"
+    lines = [header, f"{'limits':26s} {'':10s} {'>= 9.1':>9s} {'<= 11.0':>9s} {'< 7.0':>9s} {'>= 0.75':>7s} {'<= 1.25':>7s} {'< 0.50':>8s}"]
+    for item in outcomes:
+        p = item.peaks
+
+        def cell(key: str, width: int, fmt: str = ".2f") -> str:
+            value = _finite(p.get(key))
+            return f"{value:{width}{fmt}}" if value is not None else f"{'-':>{width}s}"
+
+        lines.append(
+            f"{item.manoeuvre_id:26s} {item.state:10s} {cell('v_tas_min_m_s', 9)} {cell('v_tas_max_m_s', 9)} "
+            f"{cell('phi_max_deg', 9)} {cell('nz_min', 7)} {cell('nz_max', 7)} {cell('load_ratio_max', 8)}"
+        )
+    return "\n".join(lines)
+
+
+def _peaks_from_slice(columns: dict[str, np.ndarray]) -> dict[str, float]:
+    channels = slice_plot_channels(columns)
+    peaks: dict[str, float] = {}
+
+    def take(key: str, name: str, fn: Callable[[np.ndarray], float]) -> None:
+        values = channels.get(name)
+        if values is not None and np.isfinite(values).any():
+            peaks[key] = float(fn(values[np.isfinite(values)]))
+
+    take("v_tas_min_m_s", "v_tas_m_s", np.min)
+    take("v_tas_max_m_s", "v_tas_m_s", np.max)
+    take("phi_max_deg", "phi_deg", lambda v: np.max(np.abs(v)))
+    take("nz_min", "nz", np.min)
+    take("nz_max", "nz", np.max)
+    take("load_ratio_max", "load_ratio", np.max)
+    return peaks
+
+
+def run_demo(
+    out_dir: str | Path,
+    *,
+    card_id: str = "first-flight",
+    manoeuvre_ids: Sequence[str] | None = None,
+    rerun: Sequence[str] | None = None,
+    progress: Progress = print,
+    start_timeout_s: float = 90.0,
+    post_s: float = 8.0,
+) -> DemoResult:
+    """Fly a card against the SITL through the service and write every product of a test flight.
+
+    Parameters
+    ----------
+    out_dir : path
+        Everything goes below it: ``data/`` (SQLite, ``recordings/flight-1.mcap``),
+        ``export/`` (slices, summary), ``plots/``, ``flight.rrd``.
+    card_id : str
+        The test card to fly (default: the first-flight card of section 6.2).
+    manoeuvre_ids : sequence of str, optional
+        Fly these catalogue ids instead of a card.
+    rerun : sequence of str, optional
+        A live Rerun view while flying (``["spawn"]``, ``["serve"]``, ``["save", "x.rrd"]``,
+        ``["connect", URL]``); the demo always also writes ``flight.rrd`` after the flight.
+    progress : callable
+        Receives one line per step.
+    start_timeout_s : float
+        How long a run may wait for its pre-start checks, s.
+    post_s : float
+        Seconds of response kept after each manoeuvre in the slices and plots, s.
+    """
+    from groundstation.app.core.config import Settings
+    from groundstation.app.main import create_app
+    from groundstation.plots import RESPONSE_PANELS, plot_response
+    from telemetry.export import export_recording
+    from telemetry.replay import replay_recording
+    from telemetry.rerun_view import RerunView, parse_rerun_mode
+
+    out = Path(out_dir).resolve()
+    data_dir = out / "data"
+    if (data_dir / "hapgs.sqlite3").exists():
+        raise ValueError(f"--out {out} already holds a demo flight (data/hapgs.sqlite3); choose an empty folder")
+    data_dir.mkdir(parents=True, exist_ok=True)
+    live_mode = parse_rerun_mode(list(rerun)) if rerun else None
+    token = _make_token(data_dir, "demo-director", "director")
+    settings = Settings(data_dir=data_dir, vehicle_mode="embedded")
+    service = _Service(create_app(settings))
+    progress(f"starting the SITL and the ground-station service on {service.url}")
+    service.start()
+    api = _Api(service.url, token)
+    live_view = None
+    outcomes: list[dict[str, Any]] = []
+    try:
+        _wait_vehicle(api, timeout_s=30.0)
+        if live_mode is not None:
+            live_view = _attach_live_view(service, live_mode, RerunView, progress)
+        if manoeuvre_ids:
+            bodies = [{"manoeuvre_id": m} for m in manoeuvre_ids]
+        else:
+            card = api.ok("GET", f"/cards/{card_id}")
+            bodies = [{"card_id": card_id, "card_index": e["index"]} for e in card["entries"]]
+        flight = api.ok("POST", "/flights", json={"name": "hapgs demo", "notes": "SITL rehearsal",
+                                                  "metadata": {"card": card_id if not manoeuvre_ids else "custom"}})
+        progress(f"flight {flight['id']} open, recording {flight['recording']['file']}; {len(bodies)} manoeuvres to fly")
+        for number, body in enumerate(bodies, start=1):
+            progress(f"[{number}/{len(bodies)}]")
+            outcomes.append(_fly_entry(api, body, progress=progress, start_timeout_s=start_timeout_s))
+        progress(f"holding trim {post_s:.0f} s to record the last response")
+        time.sleep(post_s)
+        flight = api.ok("POST", f"/flights/{flight['id']}/close")
+    finally:
+        if live_view is not None:
+            live_view.close()
+        api.close()
+        service.stop()
+    recording = data_dir / "recordings" / flight["recording"]["file"]
+    progress(f"recording: {recording}")
+
+    export_dir = out / "export"
+    result = export_recording(recording, export_dir, fmt="csv", post_s=post_s,
+                              progress=lambda done, total, what: progress(f"export {done}/{total} {what}"))
+    plots_dir = out / "plots"
+    slices = list(result.slices)
+    final: list[ManoeuvreOutcome] = []
+    for run in outcomes:
+        match = next((s for s in slices if s.manoeuvre.manoeuvre_id == run["manoeuvre_id"]), None)
+        plot = None
+        peaks: dict[str, Any] = {}
+        if match is not None:
+            slices.remove(match)
+            channels = slice_plot_channels(match.columns)
+            peaks = _peaks_from_slice(match.columns)
+            plot = plot_response(match.t_s, channels, RESPONSE_PANELS[_surface_of(run["manoeuvre_id"])],
+                                 plots_dir / f"{run['id']:02d}_{run['manoeuvre_id']}.png",
+                                 title=f"{run['manoeuvre_id']} — {run['state']} (SITL, calm air)")
+        final.append(ManoeuvreOutcome(run["manoeuvre_id"], run["id"], run["state"], run.get("reason"), peaks, plot))
+    rrd = out / "flight.rrd"
+    try:
+        report = replay_recording(recording, view=RerunView(parse_rerun_mode(["save", str(rrd)])), speed=0)
+        progress(f"rerun recording: {rrd} ({report.frames} frames)")
+    except Exception as exc:  # the flight data are safe in the MCAP; the .rrd is a convenience
+        progress(f"could not write {rrd}: {exc}")
+        rrd = None
+    return DemoResult(out, recording, rrd, export_dir, result.summary_path, tuple(final))
+
+
+def _attach_live_view(service: _Service, mode: Any, view_cls: Any, progress: Progress) -> Any:
+    """Feed the service's live engineering channels into a Rerun view while flying."""
+    from telemetry.stream import EngineeringStream
+
+    services = service._server.config.app.state.services  # the app built by create_app
+    vehicle = services.vehicle
+    if vehicle is None or getattr(vehicle, "channel_map", None) is None:
+        progress("live Rerun view unavailable: no vehicle channel map")
+        return None
+    view = view_cls(mode)
+    stream = EngineeringStream(vehicle.link, vehicle.channel_map)
+    stream.subscribe_channels(view.add_samples)
+    progress(f"live Rerun view: {view.where}")
+
+    class _Both:
+        def close(self) -> None:
+            stream.close()
+            view.close()
+
+    return _Both()
