@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any, Protocol
 
-from ..core.errors import Conflict, NotFound
+from ..core.errors import Conflict, InvalidInput, NotFound
 from ..db import Database, utc_now
 from ..models import FlightRow, Operator
 
@@ -97,16 +97,21 @@ class FlightService:
         self._db.execute("UPDATE flights SET state='closed', closed_at=? WHERE id=?", (utc_now(), flight_id))
         return self.get(flight_id)
 
-    def recording_path(self, flight_id: int) -> Path:
-        """The (first) recording file of a closed flight."""
+    def recording_path(self, flight_id: int, segment: int = 0) -> Path:
+        """Recording segment ``segment`` (0 = first; a restart starts a new one) of a closed flight."""
         flight = self.get(flight_id)
         if flight.state == "open":
             raise Conflict(f"flight {flight_id} is still open; close it to download its recording", allowed=["closed"])
-        paths = [self._dir / f for f in flight.recording_files if (self._dir / f).exists()]
-        if not paths:
+        if not flight.recording_files:
             raise NotFound(f"flight {flight_id} has no recording (the service ran without a vehicle)",
                            field="path.flight_id")
-        return paths[0]
+        if not 0 <= segment < len(flight.recording_files):
+            raise InvalidInput(f"segment = {segment} is outside 0..{len(flight.recording_files) - 1} "
+                               f"of flight {flight_id}", field="query.segment")
+        path = self._dir / flight.recording_files[segment]
+        if not path.exists():
+            raise NotFound(f"recording file {path.name} of flight {flight_id} is missing", field="query.segment")
+        return path
 
     def public(self, flight: FlightRow) -> dict[str, Any]:
         sizes = [(self._dir / f).stat().st_size for f in flight.recording_files if (self._dir / f).exists()]

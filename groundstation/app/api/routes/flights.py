@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Query
 from fastapi.responses import FileResponse
 
 from ...schemas import ErrorBody, FlightCreate, FlightPublic
@@ -43,6 +43,7 @@ def close_flight(flight_id: FlightId, services: ServicesDep, operator: Director)
 
 @router.get("/{flight_id}/recording", summary="Download the MCAP recording of a closed flight",
             response_class=FileResponse, responses={409: {"model": ErrorBody}})
-def download(flight_id: FlightId, services: ServicesDep, _: Viewer) -> FileResponse:
-    path = services.flights.recording_path(flight_id)
+def download(flight_id: FlightId, services: ServicesDep, _: Viewer,
+             segment: Annotated[int, Query(ge=0, le=1000, description="0 = first segment")] = 0) -> FileResponse:
+    path = services.flights.recording_path(flight_id, segment)
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
