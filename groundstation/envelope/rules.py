@@ -73,6 +73,10 @@ class EnvelopeRules:
         Abort when the measured trend reaches an abort limit within this time (s).
     trend_window_s : float
         Length of the least-squares window for value and slope estimates (s).
+    curvature_window_s : float
+        Length of the least-squares parabola window for the prediction (s); longer than
+        ``trend_window_s`` because a curvature estimate is much noisier than a slope; 0 predicts
+        with the line only.
     warning_fraction : float
         A quantity beyond this fraction of its limit (bank, loads) raises a warning (-).
     prestart_v_std_max_m_s : float
@@ -96,6 +100,7 @@ class EnvelopeRules:
     heartbeat_timeout_s: float = 3.0
     prediction_horizon_s: float = 0.5
     trend_window_s: float = 0.5
+    curvature_window_s: float = 0.0
     warning_fraction: float = 0.8
     prestart_v_std_max_m_s: float = 0.3
     prestart_bank_max_deg: float = 2.0
@@ -111,7 +116,7 @@ class EnvelopeRules:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise EnvelopeRuleError(f"envelope rule {name}={getattr(self, name)} must be > 0")
-        for name in ("band_tolerance_m_s", "band_persistence_s", "prediction_horizon_s"):
+        for name in ("band_tolerance_m_s", "band_persistence_s", "prediction_horizon_s", "curvature_window_s"):
             if getattr(self, name) < 0:
                 raise EnvelopeRuleError(f"envelope rule {name}={getattr(self, name)} must be >= 0")
         order = [("v_s_m_s", self.v_s_m_s), ("v_o_min_m_s", self.v_o_min_m_s),

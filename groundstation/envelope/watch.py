@@ -8,6 +8,11 @@ line through them gives the filtered current value (the line at the newest sampl
 trend (its slope). The filtered value goes into the threshold rules, so one noisy sample does
 not abort; the slope predicts the time to each limit, so an excursion is aborted *before* the
 abort limit is crossed when the trend reaches it within ``prediction_horizon_s``.
+
+With ``curvature_window_s > 0`` a least-squares parabola over that longer window predicts
+instead of the line. It is off by default: on the SITL's Table 5 stabiliser manoeuvres it
+raised false aborts (docs/envelope.md), because the curvature of a 1 s window is noisy and lags
+the reversal of a doublet.
 """
 
 from __future__ import annotations
@@ -23,25 +28,72 @@ __all__ = ["EnvelopeWatch", "Trend"]
 _QUANTITIES = ("v_tas_m_s", "phi_deg", "nz", "load_ratio")
 _MIN_FIT_SAMPLES = 3
 _MIN_SPAN_FRACTION = 0.4  # no slope until the samples span this fraction of the window
+_MIN_QUADRATIC_SAMPLES = 8
+_QUADRATIC_SPAN_FRACTION = 0.8  # curvature only from a nearly full window
 
 
 @dataclass(frozen=True)
 class Trend:
-    """Filtered value and slope of one quantity at time ``t_s`` (unit, unit per second)."""
+    """Filtered value and slope of one quantity at time ``t_s`` (unit, unit per second).
+
+    ``value`` and ``rate_per_s`` come from a least-squares line through the window;
+    ``quadratic`` holds ``(c0, c1, c2)`` of a least-squares parabola
+    ``x(t_s + tau) = c0 + c1 tau + c2 tau^2 / 2`` used for prediction (``None`` with too few
+    samples), so a trend that is already turning back is not extrapolated as a straight line.
+    """
 
     t_s: float
     value: float
     rate_per_s: float | None
     n_samples: int
+    quadratic: tuple[float, float, float] | None = None
+
+    def predict(self, tau_s: float) -> float:
+        """Predicted value ``tau_s`` seconds ahead (parabola, else line, else constant)."""
+        if self.quadratic is not None:
+            c0, c1, c2 = self.quadratic
+            return c0 + c1 * tau_s + 0.5 * c2 * tau_s * tau_s
+        return self.value + (self.rate_per_s or 0.0) * tau_s
+
+    def crossing_s(self, limit: float, *, rising: bool, horizon_s: float) -> float | None:
+        """First time within ``horizon_s`` at which the prediction reaches ``limit`` (``None``: not)."""
+        sign = 1.0 if rising else -1.0
+        if sign * (self.predict(0.0) - limit) >= 0:
+            return 0.0
+        if self.quadratic is not None:
+            c0, c1, c2 = (sign * c for c in self.quadratic)
+            a, b, c = 0.5 * c2, c1, c0 - sign * limit  # a tau^2 + b tau + c = 0, c < 0
+            roots = []
+            if abs(a) < 1e-12:
+                if b > 0:
+                    roots.append(-c / b)
+            else:
+                disc = b * b - 4 * a * c
+                if disc >= 0:
+                    sq = math.sqrt(disc)
+                    roots.extend(r for r in ((-b - sq) / (2 * a), (-b + sq) / (2 * a)) if r > 0)
+            first = min(roots, default=None)
+        elif self.rate_per_s is not None and sign * self.rate_per_s > 0:
+            first = (limit - self.value) / self.rate_per_s
+        else:
+            first = None
+        return first if first is not None and first <= horizon_s else None
 
 
 class _History:
-    """Samples of one quantity inside the trend window, with a cached least-squares fit."""
+    """Samples of one quantity, with cached least-squares fits.
 
-    __slots__ = ("window_s", "samples", "trend")
+    A line through the last ``window_s`` gives value and rate; a parabola through the last
+    ``curvature_window_s`` (longer, because curvature is much noisier than slope) gives the
+    prediction.
+    """
 
-    def __init__(self, window_s: float) -> None:
+    __slots__ = ("window_s", "curvature_window_s", "samples", "trend")
+
+    def __init__(self, window_s: float, curvature_window_s: float) -> None:
         self.window_s = window_s
+        # 0 turns the parabola off (linear prediction only)
+        self.curvature_window_s = max(window_s, curvature_window_s) if curvature_window_s > 0 else 0.0
         self.samples: deque[tuple[float, float]] = deque()
         self.trend: Trend | None = None
 
@@ -51,31 +103,72 @@ class _History:
 
     def add(self, t_s: float, value: float) -> Trend:
         self.samples.append((t_s, value))
-        horizon = t_s - self.window_s
-        while self.samples[0][0] < horizon:
+        oldest = t_s - max(self.window_s, self.curvature_window_s)
+        while self.samples[0][0] < oldest:
             self.samples.popleft()
         self.trend = self._fit(t_s)
         return self.trend
 
     def _fit(self, t_now: float) -> Trend:
-        samples = self.samples
-        n = len(samples)
-        if n < _MIN_FIT_SAMPLES or t_now - samples[0][0] < _MIN_SPAN_FRACTION * self.window_s:
-            return Trend(t_now, sum(x for _, x in samples) / n, None, n)
         # Centre time on the newest sample so large monotonic clocks keep full precision.
-        st = sx = stt = stx = 0.0
-        for t, x in samples:
+        line_from = t_now - self.window_s
+        n = 0
+        s1 = sx = s2 = s1x = 0.0
+        first_t = t_now
+        for t, x in reversed(self.samples):
+            if t < line_from:
+                break
             dt = t - t_now
-            st += dt
+            n += 1
+            s1 += dt
             sx += x
-            stt += dt * dt
-            stx += dt * x
-        denom = n * stt - st * st
+            s2 += dt * dt
+            s1x += dt * x
+            first_t = t
+        if n < _MIN_FIT_SAMPLES or t_now - first_t < _MIN_SPAN_FRACTION * self.window_s:
+            return Trend(t_now, sx / n, None, n)
+        denom = n * s2 - s1 * s1
         if denom <= 1e-12:
             return Trend(t_now, sx / n, None, n)
-        slope = (n * stx - st * sx) / denom
-        intercept = (sx - slope * st) / n  # the line at dt = 0, i.e. at the newest sample
-        return Trend(t_now, intercept, slope, n)
+        slope = (n * s1x - s1 * sx) / denom
+        intercept = (sx - slope * s1) / n  # the line at dt = 0, i.e. at the newest sample
+        quadratic = None
+        if (self.curvature_window_s > 0 and len(self.samples) >= _MIN_QUADRATIC_SAMPLES
+                and t_now - self.samples[0][0] >= _QUADRATIC_SPAN_FRACTION * self.curvature_window_s):
+            quadratic = self._parabola(t_now)
+        return Trend(t_now, intercept, slope, n, quadratic)
+
+    def _parabola(self, t_now: float) -> tuple[float, float, float] | None:
+        m = 0
+        q1 = q2 = q3 = q4 = qx = q1x = q2x = 0.0
+        for t, x in self.samples:
+            dt = t - t_now
+            dt2 = dt * dt
+            m += 1
+            q1 += dt
+            q2 += dt2
+            q3 += dt2 * dt
+            q4 += dt2 * dt2
+            qx += x
+            q1x += dt * x
+            q2x += dt2 * x
+        return _solve_parabola(m, q1, q2, q3, q4, qx, q1x, q2x)
+
+
+def _solve_parabola(n: float, s1: float, s2: float, s3: float, s4: float,
+                    y0: float, y1: float, y2: float) -> tuple[float, float, float] | None:
+    """Least-squares ``x = p0 + p1 dt + p2 dt^2`` (Cramer's rule); returns ``(p0, p1, 2 p2)``."""
+    # normal equations [[n, s1, s2], [s1, s2, s3], [s2, s3, s4]] p = [y0, y1, y2]
+    c00 = s2 * s4 - s3 * s3
+    c01 = s1 * s4 - s3 * s2
+    c02 = s1 * s3 - s2 * s2
+    d = n * c00 - s1 * c01 + s2 * c02
+    if abs(d) < 1e-18:
+        return None
+    p0 = (y0 * c00 - s1 * (y1 * s4 - s3 * y2) + s2 * (y1 * s3 - s2 * y2)) / d
+    p1 = (n * (y1 * s4 - s3 * y2) - y0 * c01 + s2 * (s1 * y2 - y1 * s2)) / d
+    p2 = (n * (s2 * y2 - y1 * s3) - s1 * (s1 * y2 - y1 * s2) + y0 * c02) / d
+    return (p0, p1, 2.0 * p2)
 
 
 def _time_to(distance: float, closing_rate: float | None) -> float | None:
@@ -108,7 +201,7 @@ class EnvelopeWatch:
 
     def __init__(self, rules: EnvelopeRules) -> None:
         self.rules = rules
-        self._histories = {name: _History(rules.trend_window_s) for name in _QUANTITIES}
+        self._histories = {name: _History(rules.trend_window_s, rules.curvature_window_s) for name in _QUANTITIES}
         self._last_heartbeat_s: float | None = None
         self._band_out_since: dict[str, float | None] = {"v_o_min": None, "v_o_max": None}
         self._latest: EnvelopeStatus | None = None
@@ -200,8 +293,8 @@ class EnvelopeWatch:
                 add(rule, "abort", f"V_TAS {v:.2f} m/s within {r.outer_margin_m_s:.2f} m/s of "
                     f"{name} {limit:.2f} m/s", abort_at)
                 continue
-            t_hit = _time_to(distance, closing)
-            if t_hit is not None and t_hit <= horizon:
+            t_hit = trend.crossing_s(abort_at, rising=sign < 0, horizon_s=horizon)
+            if t_hit is not None:
                 add(rule, "abort", f"V_TAS {v:.2f} m/s trending to {name} margin {abort_at:.2f} m/s "
                     f"in {t_hit:.2f} s", abort_at, t_hit)
 
@@ -229,8 +322,8 @@ class EnvelopeWatch:
                 add(rule, "abort", f"V_TAS {v:.2f} m/s outside {name} {edge:.2f} m/s for "
                     f"{now_s - since:.2f} s (limit {r.band_persistence_s:.2f} s)", edge)
                 continue
-            t_hit = _time_to(beyond_tol, closing)
-            if t_hit is not None and t_hit <= horizon:
+            t_hit = trend.crossing_s(abort_at, rising=sign < 0, horizon_s=horizon)
+            if t_hit is not None:
                 add(rule, "abort", f"V_TAS {v:.2f} m/s trending past {name} - tolerance "
                     f"{abort_at:.2f} m/s in {t_hit:.2f} s", abort_at, t_hit)
             elif since is not None:
@@ -249,11 +342,13 @@ class EnvelopeWatch:
         magnitude = abs(phi)
         closing = None if rate is None else math.copysign(1.0, phi) * rate
         margins["bank"] = r.bank_limit_deg - magnitude
-        ttl["bank"] = t_hit = _time_to(r.bank_limit_deg - magnitude, closing)
+        ttl["bank"] = _time_to(r.bank_limit_deg - magnitude, closing)
+        side = math.copysign(1.0, phi)
+        t_hit = trend.crossing_s(side * r.bank_limit_deg, rising=side > 0, horizon_s=r.prediction_horizon_s)
         if magnitude >= r.bank_limit_deg:
             alerts.append(Alert("bank", "abort", f"bank {phi:+.1f} deg beyond {r.bank_limit_deg:.1f} deg",
                                 phi, r.bank_limit_deg))
-        elif t_hit is not None and t_hit <= r.prediction_horizon_s:
+        elif t_hit is not None:
             alerts.append(Alert("bank", "abort", f"bank {phi:+.1f} deg trending past "
                                 f"{r.bank_limit_deg:.1f} deg in {t_hit:.2f} s", phi, r.bank_limit_deg, t_hit))
         elif magnitude >= r.warning_fraction * r.bank_limit_deg:

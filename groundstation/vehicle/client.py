@@ -73,10 +73,11 @@ class UploadReport:
 def ftp_crc32_variants(data: bytes) -> dict[str, int]:
     """The CRC32 of ``data`` as MAVLink FTP servers compute it for CalcFileCRC32.
 
-    ``zlib``: the standard CRC-32 (``zlib.crc32``), used by the hapgs SITL (docs/protocol.md).
-    ``raw``: the same polynomial started at 0 with no final inversion, which is what PX4
-    (``crc32part``), ArduPilot (``crc_crc32``) and MAVSDK's FTP server return.
-    Both are 32-bit CRCs of the whole file, so a match with either verifies the bytes.
+    ``raw``: the IEEE polynomial started at 0 with no final inversion, which is what PX4
+    (``crc32part``), ArduPilot (``crc_crc32``), MAVSDK's FTP server and the hapgs SITL return
+    (docs/protocol.md, "CRCs"). ``zlib``: the standard CRC-32, which LOAD/VERIFY carries; a
+    server that answers with it is accepted too. Both are 32-bit CRCs of the whole file, so a
+    match with either verifies the bytes.
 
     >>> ftp_crc32_variants(b"hello")
     {'zlib': 907060870, 'raw': 4029829531}

@@ -26,9 +26,10 @@ def test_upload_and_player_verify_against_the_sitl(sitl, capsys):
     out = capsys.readouterr().out
     assert code == 0, out
     table = load_approved_table(ID).to_file_bytes()
-    crc = ftp_crc32_variants(table)["zlib"]
+    crc = ftp_crc32_variants(table)
     assert f"{len(table)} bytes to /hapgs/manoeuvre.csv" in out
-    assert f"0x{crc:08x} (zlib), vehicle CalcFileCRC32 0x{crc:08x}: match" in out
+    # CalcFileCRC32 is the PX4/ArduPilot variant (docs/protocol.md), LOAD/VERIFY carries zlib's
+    assert f"0x{crc['zlib']:08x} (zlib), vehicle CalcFileCRC32 0x{crc['raw']:08x}: match" in out
     assert "player LOAD/VERIFY: VERIFIED" in out
     assert sitl.core.player.state.name == "VERIFIED"  # the vehicle itself says so
 

@@ -224,3 +224,27 @@ def test_status_serialises_for_the_live_stream():
     data = hit.to_dict()
     assert data["abort"] is True and data["alerts"][0]["severity"] == "abort"
     assert data["abort_reason"] == hit.abort_reason
+
+
+def test_optional_parabola_predicts_an_accelerating_trend_earlier():
+    # V_TAS falls ever faster (0.8 m/s^3 jerk-free acceleration): the parabola sees it coming.
+    v = lambda t: 10.0 - 0.8 * max(0.0, t - 1.0) ** 2
+    linear = first_abort(fly(EnvelopeWatch(EnvelopeRules()), stream(v, duration_s=4.0)))
+    curved = first_abort(fly(EnvelopeWatch(EnvelopeRules(curvature_window_s=1.0)), stream(v, duration_s=4.0)))
+    assert linear is not None and curved is not None
+    assert curved.t_s < linear.t_s
+    assert curved.values["v_tas_m_s"] > linear.values["v_tas_m_s"]
+    assert watch_trend_is_exact_for_a_parabola()
+
+
+def watch_trend_is_exact_for_a_parabola() -> bool:
+    watch = EnvelopeWatch(EnvelopeRules(curvature_window_s=1.0))
+    for k in range(150):
+        t = 1000.0 + k * 0.01  # large monotonic clock values keep precision
+        watch.update(EnvelopeSample(t_s=t, v_tas_m_s=10.0 + 0.5 * (t - 1001.49) - 0.3 * (t - 1001.49) ** 2))
+    trend = watch.trend("v_tas_m_s")
+    assert trend.quadratic == pytest.approx((10.0, 0.5, -0.6), abs=1e-6)
+    assert trend.predict(0.5) == pytest.approx(10.0 + 0.25 - 0.075, abs=1e-6)
+    assert trend.crossing_s(10.1, rising=True, horizon_s=2.0) == pytest.approx(
+        (0.5 - (0.25 - 4 * 0.3 * 0.1) ** 0.5) / 0.6, abs=1e-6)
+    return True

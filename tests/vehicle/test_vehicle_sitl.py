@@ -5,12 +5,13 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+import zlib
 
 import pytest
 
 from groundstation.envelope import EnvelopeMonitor, EnvelopeRules
 from groundstation.vehicle import (
-    CMD_ABORT, CommandRefused, VehicleClient, VehicleError, failed_checks, prestart_checks,
+    CMD_ABORT, CommandRefused, VehicleClient, VehicleError, failed_checks, ftp_crc32_variants, prestart_checks,
 )
 from groundstation.cli.vehicle import load_approved_table
 from telemetry.mavlink import mavlink
@@ -46,8 +47,10 @@ def test_upload_verify_arm_start_complete(gcs_link):
         checks = prestart_checks(client.snapshot(), EnvelopeRules())
         assert not failed_checks(checks), checks
         report = client.upload_table(table)
-        assert report.verified and report.crc_algorithm == "zlib"
-        assert report.remote_crc32 == report.crc32 and report.size_bytes == len(table.to_file_bytes())
+        data = table.to_file_bytes()
+        assert report.verified and report.crc_algorithm == "raw"  # CalcFileCRC32 as PX4/ArduPilot
+        assert report.remote_crc32 == ftp_crc32_variants(data)["raw"] and report.size_bytes == len(data)
+        assert report.crc32 == zlib.crc32(data)  # what LOAD/VERIFY carries
         assert report.content_hash == table.content_hash and report.manoeuvre_id == "rud-doublet-short-left"
         client.verify(report)
         assert client.wait_player_state("VERIFIED", timeout_s=2.0) == "VERIFIED"
