@@ -120,12 +120,17 @@ class FlexibleHapSim:
         h = self._h
         f = self._dyn.deriv
         n = len(x)
+        inputs = (de, da, dr, ug, vg, wg)
+        # the output evaluation of the last step is this step's k1 when nothing changed
+        k1 = self._xdot if inputs == self._xdot_inputs else None
         for _ in range(self._n_sub):
-            k1 = f(x, de, da, dr, ug, vg, wg)
+            if k1 is None:
+                k1 = f(x, de, da, dr, ug, vg, wg)
             xp = [x[i] + h * k1[i] for i in range(n)]
             k2 = f(xp, de, da, dr, ug, vg, wg)
             hh = 0.5 * h
             x = [x[i] + hh * (k1[i] + k2[i]) for i in range(n)]
+            k1 = None
         psi = x[8]
         if psi > math.pi or psi <= -math.pi:
             x[8] = (psi + math.pi) % (2.0 * math.pi) - math.pi
@@ -174,7 +179,8 @@ class FlexibleHapSim:
         act = self._act
         de, da, dr = act[0] * _DEG, act[1] * _DEG, act[2] * _DEG
         ug, vg, wg = self._gust
-        self._dyn.deriv(x, de, da, dr, ug, vg, wg)
+        self._xdot = self._dyn.deriv(x, de, da, dr, ug, vg, wg)
+        self._xdot_inputs = (de, da, dr, ug, vg, wg)
         aux = self._dyn.aux
         self._aux = aux
         loads = self._loads.loads(x, aux, de, da, dr)
