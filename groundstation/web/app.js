@@ -142,6 +142,7 @@ hapgs.signOut = function signOut(message) {
   Object.assign(hapgs.state, {token: null, me: null, wsWanted: false});
   if (hapgs.state.ws) hapgs.state.ws.close();
   $('#whoami').textContent = '';
+  $('#toast').hidden = true;
   $('#signout').hidden = true;
   $('#tabs').hidden = true;
   delete document.body.dataset.role;

@@ -35,17 +35,17 @@
       class: m.id === selected ? 'selected' : '', dataset: {id: m.id},
       onclick: () => showDetailSafe(m.id),
     }, el('td', {}, m.id), el('td', {}, m.surface), el('td', {}, m.kind), el('td', {}, m.direction),
-       el('td', {}, badge(m)), el('td', {class: 'dim'}, m.source),
+       el('td', {}, badge(m), m.source === 'packaged' ? '' : el('span', {class: 'dim small-text'}, ` ${m.source}`)),
        el('td', {}, m.pending_proposals ? el('span', {class: 'badge warn'}, `${m.pending_proposals} pending`) : '')));
     const pendingNew = pending.filter(p => !hapgs.state.catalogue.some(m => m.id === p.manoeuvre_id));
     for (const p of pendingNew) {
       rows.push(el('tr', {class: 'new-proposal', dataset: {id: p.manoeuvre_id}, onclick: () => showDetailSafe(p.manoeuvre_id)},
         el('td', {}, p.manoeuvre_id), el('td', {}, p.spec.surface), el('td', {}, p.spec.kind),
         el('td', {}, p.spec.direction), el('td', {}, el('span', {class: 'badge bad'}, 'NEW, NOT APPROVED')),
-        el('td', {class: 'dim'}, 'proposal'), el('td', {}, el('span', {class: 'badge warn'}, '1 pending'))));
+        el('td', {}, el('span', {class: 'badge warn'}, '1 pending'))));
     }
     $('#catalogue-table').replaceChildren(
-      el('tr', {}, ...['id', 'surface', 'kind', 'first', 'status', 'source', 'proposals'].map(h => el('th', {}, h))), ...rows);
+      el('tr', {}, ...['id', 'surface', 'kind', 'first', 'status', 'proposals'].map(h => el('th', {}, h))), ...rows);
   }
 
   function showDetailSafe(id) {

@@ -45,7 +45,7 @@ function niceTicks(lo, hi, count) {
 function linePlot(svg, opts) {
   const box = svg.viewBox.baseVal;
   const W = box && box.width ? box.width : 640, H = box && box.height ? box.height : 240;
-  const m = {l: 48, r: 10, t: 10, b: 30};
+  const m = {l: 48, r: 10, t: 10, b: 34};
   while (svg.firstChild) svg.removeChild(svg.firstChild);
   const series = (opts.series || []).filter(s => s.x && s.x.length);
   const hlines = opts.hlines || [];
@@ -81,7 +81,7 @@ function linePlot(svg, opts) {
 
   for (const h of hlines) {
     svg.appendChild(svgEl('line', {x1: m.l, x2: W - m.r, y1: sy(h.y), y2: sy(h.y), class: 'limit ' + (h.cls || '')}));
-    if (h.label) svg.appendChild(svgEl('text', {x: W - m.r - 2, y: sy(h.y) - 3, 'text-anchor': 'end', class: 'limit-label'}, h.label));
+    if (h.label) svg.appendChild(svgEl('text', {x: m.l + 4, y: sy(h.y) - 3, class: 'limit-label'}, h.label));
   }
   let drawn = 0;
   series.forEach((s, i) => {
@@ -93,7 +93,8 @@ function linePlot(svg, opts) {
     if (s.label) path.appendChild(svgEl('title', {}, s.label));
     svg.appendChild(path);
     drawn += xs.length;
-    if (s.label) svg.appendChild(svgEl('text', {x: W - m.r - 6, y: m.t + 14 + 13 * i, 'text-anchor': 'end', class: 'legend ' + (s.cls || 'series-' + i)}, s.label));
+    // Legends sit in the bottom margin, left of the x label, clear of the curves.
+    if (s.label) svg.appendChild(svgEl('text', {x: m.l + 180 * i, y: H - 2, class: 'legend ' + (s.cls || 'series-' + i)}, '— ' + s.label));
   });
   svg.dataset.points = String(drawn);
   return drawn;

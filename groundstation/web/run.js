@@ -133,6 +133,7 @@
     $('#env-status').className = 'state env-' + status;
     const ttl = env ? env.time_to_limit_s : null;
     $('#ttl').textContent = ttl == null || ttl > 600 ? 'time to limit: — (not approaching a limit)'
+      : ttl <= 0 ? `beyond the limit: ${env.limit || '?'}`
       : `time to limit: ${fmt(ttl, 1, 's')}${env.limit ? ` (${env.limit})` : ''}`;
     $('#ttl').className = 'ttl' + (ttl != null && ttl < 5 ? ' urgent' : '');
     const m = env && env.margins ? env.margins : {};
