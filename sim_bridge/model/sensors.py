@@ -118,6 +118,26 @@ def _phi2x(y: float) -> float:
     return math.copysign(e * e, y)
 
 
+_PHI1_FHP = _phi1(FHP_POSITION_M[1])
+_PHI3_FHP = _phi3(FHP_POSITION_M[1])
+_SURF_KEYS = tuple((f"surf.cmd_{s}", f"surf.act_{s}") for s in ("stabiliser", "aileron", "rudder"))
+_Z_POINTS = tuple(
+    (f"struct.acc_wing_{side}_{where}_z", sgn * yy, _phi1(yy), _phi3(yy))
+    for side, sgn in (("left", -1.0), ("right", 1.0))
+    for where, yy in (("tip", _TIP), ("mid", _MID))
+)
+_X_POINTS = tuple(
+    (f"struct.acc_wing_{side}_tip_x", sgn * _TIP, _phi2x(sgn * _TIP))
+    for side, sgn in (("left", -1.0), ("right", 1.0))
+)
+_STRAIN_KEYS = tuple(
+    (f"root_bending_{side}", f"struct.strain_root_{side}", f"struct.strain_mid_{side}")
+    for side in ("left", "right")
+)
+_LOAD_KEYS = {n: f"loads.{n}" for n, _, _ in _LOAD_STATIONS}
+_RATIO_KEYS = {n: f"loads.ratio_{n}" for n, _, _ in _LOAD_STATIONS}
+
+
 class SensorModel:
     """Turn the true state into measured channels."""
 
@@ -130,28 +150,11 @@ class SensorModel:
         self._sigma = np.array([c[4] for c in noisy])
         bias = self._rng.standard_normal(len(noisy)) * np.array([c[5] for c in noisy])
         self._bias = bias if noise else np.zeros(len(noisy))
+        self._block: list[list[float]] = []
+        self._row = 0
         self._alt_trim = params.alt_trim_m
         self._rho = params.rho_kg_m3
         self._alpha_trim = math.radians(params.alpha_trim_deg)
-
-    @staticmethod
-    def _rigid_acc(fcg, omega, omega_dot, r):
-        """Specific force at position ``r`` of a rigid body (m/s², body axes)."""
-        p, q, rr = omega
-        pd, qd, rd = omega_dot
-        x, y, z = r
-        # ω̇ × r
-        ax = qd * z - rd * y
-        ay = rd * x - pd * z
-        az = pd * y - qd * x
-        # ω × (ω × r) = ω (ω·r) − r |ω|²
-        wr = p * x + q * y + rr * z
-        w2 = p * p + q * q + rr * rr
-        return (
-            fcg[0] + ax + p * wr - x * w2,
-            fcg[1] + ay + q * wr - y * w2,
-            fcg[2] + az + rr * wr - z * w2,
-        )
 
     def exact(
         self,
@@ -165,60 +168,67 @@ class SensorModel:
     ) -> dict[str, float]:
         """Noise-free channel values (see the channel map for names and units)."""
         vv, alpha, beta = aux[0], aux[1], aux[2]
-        fcg = (aux[4], aux[5], aux[6])
-        omega = (x[3], x[4], x[5])
-        omega_dot = (aux[7], aux[8], aux[9])
+        fx, fy, fz = aux[4], aux[5], aux[6]
+        p, q, r = x[3], x[4], x[5]
+        pd, qd, rd = aux[7], aux[8], aux[9]
         e1dd, e2dd, e3dd = aux[10], aux[11], aux[12]
         out: dict[str, float] = {}
         # five-hole probe: air velocity at the probe incl. rotation and wing bending
-        u_air = vv * math.cos(alpha) * math.cos(beta)
+        cb = math.cos(beta)
+        u_air = vv * math.cos(alpha) * cb
         v_air = vv * math.sin(beta)
-        w_air = vv * math.sin(alpha) * math.cos(beta)
+        w_air = vv * math.sin(alpha) * cb
         px, py, pz = FHP_POSITION_M
-        p, q, r = omega
         up = u_air + q * pz - r * py
         vp = v_air + r * px - p * pz
-        wp = w_air + p * py - q * px - _phi1(py) * x[13] - _phi3(py) * x[17]
+        wp = w_air + p * py - q * px - _PHI1_FHP * x[13] - _PHI3_FHP * x[17]
         vprobe = math.sqrt(up * up + vp * vp + wp * wp)
-        alt = self._alt_trim - x[11] - pz
-        p_static = isa_pressure(alt)
+        p_static = isa_pressure(self._alt_trim - x[11] - pz)
         out["fhp.v_tas"] = vprobe
         out["fhp.alpha"] = math.degrees(math.atan2(wp, up) + self._alpha_trim)
         out["fhp.beta"] = math.degrees(math.asin(vp / vprobe))
         out["fhp.p_static"] = p_static
         out["fhp.p_total"] = p_static + 0.5 * self._rho * vprobe * vprobe
-        for i, s in enumerate(("stabiliser", "aileron", "rudder")):
-            out[f"surf.cmd_{s}"] = cmd_deg[i]
-            out[f"surf.act_{s}"] = act_deg[i]
-        for side, sgn in (("left", -1.0), ("right", 1.0)):
-            for where, yy in (("tip", _TIP), ("mid", _MID)):
-                a = self._rigid_acc(fcg, omega, omega_dot, (0.0, sgn * yy, 0.0))
-                z_el = -_phi1(yy) * e1dd - _phi3(yy) * e3dd
-                out[f"struct.acc_wing_{side}_{where}_z"] = a[2] + z_el
-            a = self._rigid_acc(fcg, omega, omega_dot, (0.0, sgn * _TIP, 0.0))
-            out[f"struct.acc_wing_{side}_tip_x"] = a[0] + _phi2x(sgn * _TIP) * e2dd
-            m_root = loads[f"root_bending_{side}"]
-            out[f"struct.strain_root_{side}"] = _STRAIN_ROOT_PER_N_M * m_root
-            out[f"struct.strain_mid_{side}"] = _STRAIN_MID_PER_N_M * _MID_MOMENT_SHARE * m_root
+        for i, (k_cmd, k_act) in enumerate(_SURF_KEYS):
+            out[k_cmd] = cmd_deg[i]
+            out[k_act] = act_deg[i]
+        w2 = p * p + q * q + r * r
+        for key, yy, phi1, phi3 in _Z_POINTS:
+            # rigid specific force at (0, y, 0): f_z + ṗ y + r (q y)
+            out[key] = fz + pd * yy + r * q * yy - phi1 * e1dd - phi3 * e3dd
+        for key, yy, phi2 in _X_POINTS:
+            out[key] = fx - rd * yy + p * q * yy + phi2 * e2dd
+        for side, k_root, k_mid in _STRAIN_KEYS:
+            m_root = loads[side]
+            out[k_root] = _STRAIN_ROOT_PER_N_M * m_root
+            out[k_mid] = _STRAIN_MID_PER_N_M * _MID_MOMENT_SHARE * m_root
         for name, val in loads.items():
-            out[f"loads.{name}"] = val
+            out[_LOAD_KEYS[name]] = val
         for name, val in ratios.items():
-            out[f"loads.ratio_{name}"] = val
+            out[_RATIO_KEYS[name]] = val
         out["loads.ratio_max"] = max(ratios.values())
-        out["air.nz"] = -fcg[2] / self.params.g_m_s2
+        out["air.nz"] = -fz / self.params.g_m_s2
         out["air.v_tas"] = vv
         out["air.alpha"] = math.degrees(alpha + self._alpha_trim)
         out["air.beta"] = math.degrees(beta)
-        ai = self._rigid_acc(fcg, omega, omega_dot, IMU_POSITION_M)
-        out["imu.xacc"], out["imu.yacc"], out["imu.zacc"] = ai
-        out["imu.xgyro"], out["imu.ygyro"], out["imu.zgyro"] = omega
+        xi = IMU_POSITION_M[0]
+        # specific force at (x, 0, 0): f + ω̇ × r + ω (ω·r) − r |ω|²
+        out["imu.xacc"] = fx + p * p * xi - xi * w2
+        out["imu.yacc"] = fy + rd * xi + q * p * xi
+        out["imu.zacc"] = fz - qd * xi + r * p * xi
+        out["imu.xgyro"], out["imu.ygyro"], out["imu.zgyro"] = p, q, r
         return out
 
     def measure(self, exact: dict[str, float]) -> dict[str, float]:
         """Add bias and (if enabled) white noise to the measured channels, in place."""
         if not self.noise:
             return exact
-        noise = self._rng.standard_normal(len(self._sigma)) * self._sigma + self._bias
-        for name, n in zip(self._noisy_names, noise.tolist()):
+        if self._row >= len(self._block):
+            block = self._rng.standard_normal((1024, len(self._sigma))) * self._sigma + self._bias
+            self._block = block.tolist()
+            self._row = 0
+        noise = self._block[self._row]
+        self._row += 1
+        for name, n in zip(self._noisy_names, noise):
             exact[name] += n
         return exact
