@@ -74,6 +74,10 @@ class CommandHandler:
             result, reason = ack.result, ack.reason
             if ack.text:
                 self.vehicle.status_text(ack.text, severity="warning")
+        except (ValueError, OverflowError) as exc:  # e.g. NaN where an integer parameter belongs
+            self.vehicle.counters["command_bad_params"] += 1
+            result, reason = mavlink.MAV_RESULT_DENIED, 0
+            self.vehicle.status_text(f"command {msg.command} bad parameter: {exc}", severity="warning")
         ack_msg = mavlink.MAVLink_command_ack_message(msg.command, result, 0, reason,
                                                       msg.get_srcSystem(), msg.get_srcComponent())
         self._last = (source, ack_msg)

@@ -26,6 +26,7 @@ __all__ = ["SitlVehicle"]
 
 log = logging.getLogger(__name__)
 _MAX_LAG_S = 0.5
+_MAX_BATCH_TICKS = 10
 
 
 class SitlVehicle:
@@ -126,7 +127,8 @@ class SitlVehicle:
                     self.overruns += 1
                     self._t0_ns, self._tick0 = time.monotonic_ns(), self.core.tick
                     due = self.core.tick
-                while self.core.tick < due and not self._stop.is_set():
+                # a bounded batch, so input is read between batches even when the machine lags
+                for _ in range(min(due - self.core.tick, _MAX_BATCH_TICKS)):
                     with self.lock:
                         self.core.step()
                     self._flush()

@@ -8,7 +8,8 @@
 =========================  ==========================================================
 
 Port 0 binds a free port; :attr:`Transport.local_address` tells which. Each UDP datagram sent
-carries one MAVLink frame (what pymavlink's ``mavutil`` expects).
+carries one MAVLink frame (what pymavlink's ``mavutil`` expects). A ``udpin`` peer silent for
+:data:`UDP_PEER_EXPIRY_S` is forgotten.
 
 Error tree::
 
@@ -20,15 +21,19 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import math
 import selectors
 import socket
 import threading
+import time
 from collections.abc import Iterable
 
 __all__ = ["Transport", "ConnectionStringError", "open_transport", "parse_connection"]
 
 log = logging.getLogger(__name__)
 _SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
+#: A ``udpin`` peer not heard from for this long (s) no longer receives telemetry.
+UDP_PEER_EXPIRY_S = 30.0
 
 
 class ConnectionStringError(ValueError):
@@ -69,7 +74,7 @@ class Transport:
         self.scheme, host, port = parse_connection(connection)
         self._selector = selectors.DefaultSelector()
         self._send_lock = threading.Lock()
-        self._udp_peers: dict[tuple[str, int], None] = {}
+        self._udp_peers: dict[tuple[str, int], float] = {}
         self._tcp_clients: dict[socket.socket, tuple[str, int]] = {}
         self._listener: socket.socket | None = None
         self._udp: socket.socket | None = None
@@ -80,7 +85,7 @@ class Transport:
             self._udp.setblocking(False)
             self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 21)
             if self.scheme == "udpout":
-                self._udp_peers[(host, port)] = None
+                self._udp_peers[(host, port)] = math.inf  # the configured peer never expires
             self._selector.register(self._udp, selectors.EVENT_READ)
             self.local_address: tuple[str, int] = self._udp.getsockname()
         elif self.scheme == "tcpin":
@@ -128,7 +133,7 @@ class Transport:
                     except OSError:  # ICMP port unreachable of an earlier send
                         break
                     if self.scheme == "udpin":
-                        self._udp_peers[address] = None
+                        self._udp_peers[address] = time.monotonic()
                     received.append((address, data))
             else:
                 try:
@@ -158,7 +163,11 @@ class Transport:
             return
         with self._send_lock:
             if self._udp is not None:
-                for peer in list(self._udp_peers):
+                now = time.monotonic()
+                for peer, heard in list(self._udp_peers.items()):
+                    if now - heard > UDP_PEER_EXPIRY_S:
+                        del self._udp_peers[peer]  # a ground station silent this long has gone
+                        continue
                     for frame in frames:
                         try:
                             self._udp.sendto(frame, peer)

@@ -45,6 +45,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 100.0,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: 10.0,
 }
+_MAX_PEERS = 64
 _STATUS_SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "warning": mavlink.MAV_SEVERITY_WARNING}
 
 
@@ -148,6 +149,8 @@ class VehicleCore:
         """Consume bytes that arrived from ``peer`` (one parser per peer keeps streams apart)."""
         parser = self._parsers.get(peer)
         if parser is None:
+            if len(self._parsers) >= _MAX_PEERS:
+                self._parsers.pop(next(iter(self._parsers)))  # forget the oldest stream
             parser = self._parsers[peer] = new_codec(self.system_id, self.component_id)
         try:
             messages = parser.parse_buffer(data) or []
