@@ -240,7 +240,10 @@ def plan_stream(table: Any, stream_map: StreamMap) -> StreamPlan:
 
 @dataclass
 class StreamResult:
-    """How a stream went. Lateness: send time minus the row's due time (s)."""
+    """How a stream went. Lateness: send time minus the row's due time (s).
+
+    ``rows_skipped`` counts rows not sent because the loop woke more than a period late.
+    """
 
     completed: bool = False
     aborted: bool = False
@@ -251,6 +254,7 @@ class StreamResult:
     lateness_p99_s: float = 0.0
     lateness_max_s: float = 0.0
     abort_to_trim_s: float | None = None
+    rows_skipped: int = 0
     lateness_s: list[float] = field(default_factory=list, repr=False)
 
 
@@ -323,16 +327,25 @@ class StreamingSession:
         t0 = time.monotonic_ns() + period_ns
         lateness = result.lateness_s
         try:
-            for index, message in enumerate(messages):
+            index, last = 0, len(messages) - 1
+            while index <= last:
                 due = t0 + index * period_ns
                 if _sleep_until(due, self._stop):
                     break
+                # A row more than one period late is stale: jump to the row due now, so the
+                # surfaces follow the table's time base instead of replaying a burst.
+                now_index = min(last, (time.monotonic_ns() - t0) // period_ns)
+                if now_index > index:
+                    result.rows_skipped += now_index - index
+                    index = now_index
+                    due = t0 + index * period_ns
                 with self._send_lock:
                     if self._stop.is_set():
                         break
-                    self._link.send(message)
+                    self._link.send(messages[index])
                     lateness.append((time.monotonic_ns() - due) / 1e9)
                 result.rows_sent += 1
+                index += 1
             else:
                 result.completed = True
         finally:

@@ -19,6 +19,7 @@ from telemetry.mavlink import mavlink, new_codec
 class TelemetryPeer:
     def __init__(self, *, rate_hz: float = 100.0) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.005)
         self.rate_hz = rate_hz

@@ -64,6 +64,18 @@ def peer():
     p.close()
 
 
+def _match_rows(frames, rows):
+    """Indices of ``rows`` that ``frames`` are, in order (rows the loop skipped when late are absent)."""
+    indices, j = [], 0
+    for frame in frames:
+        while j < len(rows) and not np.allclose(rows[j], frame, atol=1e-6):
+            j += 1
+        assert j < len(rows), f"frame {frame} is no later row of the plan"
+        indices.append(j)
+        j += 1
+    return indices
+
+
 def _commanded(msg, mode):
     if mode == "rc_override":
         return [msg.chan2_raw, msg.chan1_raw, msg.chan10_raw]
@@ -81,20 +93,24 @@ def test_stream_flies_every_row_then_trim_then_release(peer, stream_map):
         result = session.run()
     finally:
         link.close()
-    assert result.completed and not result.aborted and result.rows_sent == plan.n_samples
+    assert result.completed and not result.aborted
+    assert result.rows_sent + result.rows_skipped == plan.n_samples
+    assert result.rows_skipped < plan.n_samples // 10, result  # a loaded machine may skip a few, no more
     kind = "RC_CHANNELS_OVERRIDE" if plan.stream_map.mode == "rc_override" else "SET_ACTUATOR_CONTROL_TARGET"
     frames = [_commanded(m, plan.stream_map.mode) for _, m in peer.of_type(kind)]
     trim = plan.trim_row().tolist()
-    np.testing.assert_allclose(np.array(frames[:plan.n_samples]), plan.outputs, atol=1e-6)
-    tail = frames[plan.n_samples:]
+    sent = result.rows_sent
+    indices = _match_rows(frames[:sent], plan.outputs)
+    assert indices[0] == 0 and indices[-1] == plan.n_samples - 1
+    tail = frames[sent:]
     if plan.stream_map.mode == "rc_override":
         assert tail[-1] == [0, 0, 65534]  # released: channels 1-8 -> 0, 9-18 -> UINT16_MAX-1
         assert all(f == trim for f in tail[:-3]) and len(tail) >= 4
         assert peer.of_type(kind)[0][1].chan3_raw == 65535  # unmapped channels untouched
     else:
-        assert tail and all(np.allclose(f, trim) for f in tail)
-    times = np.array([t for t, _ in peer.of_type(kind)[:plan.n_samples]])
-    assert np.median(np.diff(times)) == pytest.approx(0.01, abs=0.002)  # 100 Hz on the wire
+        assert tail and all(np.allclose(f, trim) for f in tail), tail
+    times = np.array([t for t, _ in peer.of_type(kind)[:sent]])
+    assert np.median(np.diff(times)) == pytest.approx(0.01, abs=0.002), np.diff(times)  # 100 Hz on the wire
     assert result.lateness_p50_s >= 0.0
 
 
@@ -115,7 +131,7 @@ def test_envelope_violation_stops_the_stream_at_trim(peer):
     assert 0 < result.rows_sent < plan.n_samples
     frames = [_commanded(m, "rc_override") for _, m in peer.of_type("RC_CHANNELS_OVERRIDE")]
     assert len(frames) > result.rows_sent
-    np.testing.assert_allclose(np.array(frames[:result.rows_sent]), plan.outputs[:result.rows_sent])
+    _match_rows(frames[:result.rows_sent], plan.outputs)
     after = frames[result.rows_sent:]
     trim = plan.trim_row().tolist()
     assert after[0] == trim and after[-1] == [0, 0, 65534]
