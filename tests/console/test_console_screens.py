@@ -4,6 +4,7 @@ catalogue plot, test-card builder. (Flights: test_console_flight.py.)"""
 from __future__ import annotations
 
 import re
+import warnings
 
 import httpx
 import pytest
@@ -20,14 +21,27 @@ def api(server, role: str, method: str, path: str, **kwargs) -> httpx.Response:
     return httpx.request(method, server.base_url + "/api/v1" + path, headers=headers, timeout=30, **kwargs)
 
 
-def test_the_service_itself_serves_the_console_at_root(console_server):
-    index = httpx.get(console_server.base_url + "/", timeout=10)
-    assert index.status_code == 200
-    assert "<title>hapgs console</title>" in index.text
-    for asset in re.findall(r'<script src="([\w.]+)"', index.text) + ["style.css"]:
-        response = httpx.get(f"{console_server.base_url}/{asset}", timeout=10)
-        assert response.status_code == 200, asset
-        assert response.text.strip(), asset
+def test_the_service_itself_serves_the_console_at_root(tmp_path):
+    """No browser needed: create_app mounts groundstation/web at "/" with all its assets."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # starlette's TestClient import-time notice
+        from fastapi.testclient import TestClient
+
+    from groundstation.app.core.config import Settings
+    from groundstation.app.main import create_app
+    from groundstation.web import WEB_ROOT
+
+    with TestClient(create_app(Settings(data_dir=tmp_path / "data", vehicle_mode="off"))) as client:
+        index = client.get("/")
+        assert index.status_code == 200
+        assert index.text == (WEB_ROOT / "index.html").read_text()
+        assets = re.findall(r'<(?:script src|link rel="stylesheet" href)="([\w.]+)"', index.text)
+        assert {"app.js", "plot.js", "style.css"} <= set(assets)
+        for asset in assets:
+            response = client.get(f"/{asset}")
+            assert response.status_code == 200, asset
+            assert response.text == (WEB_ROOT / asset).read_text(), asset
+        assert client.get("/api/v1/health").json()["status"] == "ok"
 
 
 def test_sign_in_refuses_a_bad_token_and_remembers_a_good_one(page, console_server):
@@ -184,3 +198,23 @@ def test_engineer_builds_a_test_card(page, console_server):
     assert [e["manoeuvre_id"] for e in card["entries"]] == ["rud-doublet-short-left", "ail-121-left"]
     assert card["created_by"] == "erin"
     screenshot(page, "cards")
+
+
+def test_director_plans_a_card_entry_from_the_cards_screen(page, console_server):
+    if api(console_server, "director", "GET", "/cards/console-card").status_code == 404:
+        created = api(console_server, "engineer", "POST", "/cards",
+                      json={"id": "console-card", "name": "Console card", "entries": ["rud-doublet-short-left", "ail-121-left"]})
+        assert created.status_code == 201, created.text
+    flights = api(console_server, "director", "GET", "/flights").json()
+    if not any(f["state"] == "open" for f in flights):
+        assert api(console_server, "director", "POST", "/flights", json={"name": "cards"}).status_code == 201
+    sign_in(page, console_server.tokens["director"])
+    page.goto("/#cards")
+    page.click(".card[data-card='console-card'] button.plan-entry[data-index='1']")
+    page.wait_for_function("document.body.dataset.screen === 'run'")
+    page.wait_for_function("document.querySelector('#run-manoeuvre').textContent.includes('card console-card entry 2')")
+    assert page.inner_text("#run-state") == "planned"
+    run = api(console_server, "viewer", "GET", "/runs", params={"limit": 1}).json()[0]
+    assert (run["card_id"], run["card_index"], run["manoeuvre_id"]) == ("console-card", 1, "ail-121-left")
+    page.keyboard.press("Space")                         # and abort it again, from the keyboard
+    page.wait_for_function("document.querySelector('#run-state').textContent === 'aborted'")
