@@ -72,11 +72,11 @@ def excitation_spectrum(
     n_fft = max(u.size, int(math.ceil(signal.rate_hz / min_resolution_hz)), 2)
     n_fft = 1 << (n_fft - 1).bit_length()
     spectrum = np.fft.rfft(u, n=n_fft) * dt
-    density = np.abs(spectrum) ** 2
+    density = np.asarray(np.abs(spectrum) ** 2, dtype=np.float64)
     density[1:] *= 2.0
     if n_fft % 2 == 0:
         density[-1] /= 2.0
-    return np.fft.rfftfreq(n_fft, dt), density
+    return np.asarray(np.fft.rfftfreq(n_fft, dt), dtype=np.float64), density
 
 
 def signal_properties(signal: Signal, *, bands_hz: tuple[float, ...] = DEFAULT_BANDS_HZ) -> SignalProperties:
