@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import re
 import sys
 from pathlib import Path
 
@@ -101,6 +102,19 @@ def _token_revoke(args: argparse.Namespace) -> int:
     return 0
 
 
+class RedactTokens(logging.Filter):
+    """Blank ``token=...`` query values in log records (the live WebSocket carries the token there)."""
+
+    _pattern = re.compile(r"(token=)[^&\s\"']+")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.args:
+            record.args = tuple(self._pattern.sub(r"\1***", a) if isinstance(a, str) else a for a in record.args)
+        if isinstance(record.msg, str):
+            record.msg = self._pattern.sub(r"\1***", record.msg)
+        return True
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -116,6 +130,15 @@ def _serve(args: argparse.Namespace) -> int:
         mode = "connect"
     settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    for name in ("uvicorn.access", "uvicorn.error"):
+        logging.getLogger(name).addFilter(RedactTokens())
+    db, store = _store(args.data)
+    try:
+        if not [t for t in store.list() if t.revoked_at is None]:
+            print(f"hapgs: no API tokens yet; create one with: hapgs token create --role director --name YOU "
+                  f"--data {args.data}", file=sys.stderr)
+    finally:
+        db.close()
     app = create_app(settings)
     print(f"hapgs: serving on http://{args.host}:{args.port}/ (API /api/v1, data {args.data}, vehicle {mode}"
           f"{' ' + mavlink if mavlink else ''})", file=sys.stderr)

@@ -69,11 +69,17 @@ def test_serve_runs_uvicorn_on_loopback_with_the_api(tmp_path) -> None:
         assert "paths" in httpx.get(base + "/api/v1/openapi.json").json()
         console = httpx.get(base + "/")
         assert console.status_code == 200 and "<html" in console.text.lower()
+        from websockets.sync.client import connect
+
+        with connect(f"ws://127.0.0.1:{port}/api/v1/live?token={token}") as ws:
+            assert '"hello"' in ws.recv(timeout=10)
     finally:
         proc.terminate()
         proc.wait(timeout=20)
         log.close()
-    assert "serving on http://127.0.0.1" in (tmp_path / "serve.log").read_text()
+    log_text = (tmp_path / "serve.log").read_text()
+    assert "serving on http://127.0.0.1" in log_text
+    assert "/api/v1/live?token=***" in log_text and token.split("_", 2)[2] not in log_text  # no secret in logs
     assert (tmp_path / "hapgs.sqlite3").exists()
 
 
