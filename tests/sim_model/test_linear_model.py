@@ -54,11 +54,19 @@ def test_every_nonzero_entry_has_a_recorded_source():
     assert all(e.formula for e in lm.entries)
 
 
-def test_docs_list_every_nonzero_entry():
+def test_docs_list_every_nonzero_entry_with_its_value():
     text = DOCS.read_text(encoding="utf-8")
-    listed = set(re.findall(r"\|\s*([abcd])_(\d+)_(\d+)\s*\|", text))
-    for e in linear_model("sitl").entries:
-        assert (e.matrix.lower(), str(e.row), str(e.col)) in listed, (e.matrix, e.row, e.col)
+    listed = {
+        (m, int(i), int(j)): float(v)
+        for m, i, j, v in re.findall(
+            r"^\|\s*([abcd])_(\d+)_(\d+)\s*\|.*\|\s*([-+0-9.e]+)\s*\|\s*$", text, re.M)
+    }
+    entries = linear_model("sitl").entries
+    assert len(listed) == len(entries)
+    for e in entries:
+        key = (e.matrix.lower(), e.row, e.col)
+        assert key in listed, key
+        assert listed[key] == pytest.approx(e.value, rel=1e-5), key
 
 
 def test_flexible_modes_have_the_documented_low_frequencies_and_damping():
