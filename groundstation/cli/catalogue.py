@@ -165,7 +165,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
     ideal, executed = data["properties"]["ideal"], data["properties"]["executed"]
     lines.append(f"  properties at {manoeuvre.rate_hz:g} Hz (ideal / executed):")
     for key, unit in (("duration_s", "s"), ("net_area_deg_s", "deg s"), ("peak_deg", "deg"), ("peak_rate_deg_s", "deg/s")):
-        lines.append(f"    {key:<16} {ideal[key]:>10.4f} / {executed[key]:>10.4f} {unit}")
+        lines.append(f"    {key:<16} {round(ideal[key], 4) + 0.0:>10.4f} / {round(executed[key], 4) + 0.0:>10.4f} {unit}")
     lines.append("  excitation (share of energy, executed):")
     lines.append("    " + "  ".join(f"{lo:g}-{hi:g} Hz {100 * share:.1f}%" for lo, hi, share in executed["band_energy"]))
     lc = manoeuvre.limiter_change
@@ -195,6 +195,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     plot_manoeuvre(design(entry.spec, rate_hz=args.rate), path, approval_state=_approval_state(entry))
     print(path)
     return 0
+
+
+def _tidy(value: float) -> float:
+    """Round to the shown three decimals without printing '-0.000'."""
+    return round(value, 3) + 0.0
 
 
 def _check_output(path: str | Path) -> Path:
@@ -248,7 +253,8 @@ def plot_manoeuvre(manoeuvre: Manoeuvre, path: str | Path, *, approval_state: st
     ax_u.legend(loc="upper right", fontsize=8)
     lc = manoeuvre.limiter_change
     ax_u.set_title(
-        f"net area ideal {lc.net_area_ideal_deg_s:+.3f} deg·s, executed {lc.net_area_executed_deg_s:+.3f} deg·s; "
+        f"net area ideal {_tidy(lc.net_area_ideal_deg_s):+.3f} deg·s, "
+        f"executed {_tidy(lc.net_area_executed_deg_s):+.3f} deg·s; "
         f"rms change {lc.rms_difference_deg:.3f} deg", fontsize=9,
     )
 
