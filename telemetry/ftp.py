@@ -428,7 +428,9 @@ class FtpClient:
         while file_size is None or len(buffer) < file_size:
             chunk = self._burst(session, len(buffer), path) if self.burst else None
             if chunk is None:
-                reply = self._transact(Opcode.READ_FILE, session=session, size=MAX_DATA_SIZE,
+                # ask for exactly what is left: some servers (MAVSDK's) NAK a read past the end
+                wanted = MAX_DATA_SIZE if file_size is None else min(MAX_DATA_SIZE, file_size - len(buffer))
+                reply = self._transact(Opcode.READ_FILE, session=session, size=wanted,
                                        offset=len(buffer), path=path, raise_nak=False)
                 chunk = self._data_or_eof(reply, path)
             if not chunk:
