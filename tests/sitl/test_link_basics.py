@@ -166,3 +166,39 @@ def test_channel_map_published_over_ftp(vehicle_factory, gcs_factory):
         assert [c["name"] for c in array["channels"]] == [c.name for c in spec.channels]
         for channel in array["channels"]:
             assert {"index", "name", "unit", "location_m", "description"} <= set(channel)
+
+
+def test_tcp_client_transport_connects_to_a_ground_station_server(vehicle_factory):
+    import socket
+
+    from telemetry.mavlink import new_codec
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(5)
+    try:
+        vehicle = vehicle_factory(f"tcp:127.0.0.1:{server.getsockname()[1]}", lockstep=True)
+        conn, _ = server.accept()
+        with conn:
+            vehicle.run_for(1.0)
+            conn.settimeout(5)
+            codec = new_codec(255, 190)
+            kinds = set()
+            while "HEARTBEAT" not in kinds:
+                kinds |= {m.get_type() for m in codec.parse_buffer(conn.recv(65536)) or []}
+            assert {"ATTITUDE", "HIGHRES_IMU"} <= kinds
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize("connection, message", [
+    ("udpin:8.8.8.8:14550", "not a loopback"), ("udpin:127.0.0.1:x", "not a number"),
+    ("udpout:127.0.0.1:0", "needs the peer's port"), ("serial:/dev/ttyS0:57600", "expected one of"),
+    ("tcpin:127.0.0.1:70000", "outside 0..65535"),
+])
+def test_bad_connection_strings_name_the_problem(connection, message):
+    from sim_bridge.autopilot import ConnectionStringError, parse_connection
+
+    with pytest.raises(ConnectionStringError, match=message):
+        parse_connection(connection)
