@@ -153,6 +153,8 @@ class Dynamics:
         fz = (-drag * sa * cb - lift * ca) / m
         cphi, sphi = math.cos(phi), math.sin(phi)
         cth, sth = math.cos(theta), math.sin(theta)
+        if -1e-6 < cth < 1e-6:  # Euler-angle singularity at Θ = ±90°: keep stepping
+            cth = 1e-6 if cth >= 0.0 else -1e-6
         g = self.g
         udot = r * v - q * w + fx - g * sth
         vdot = p * w - r * u + fy + g * cth * sphi

@@ -131,9 +131,10 @@ class FlexibleHapSim:
             hh = 0.5 * h
             x = [x[i] + hh * (k1[i] + k2[i]) for i in range(n)]
             k1 = None
-        psi = x[8]
-        if psi > math.pi or psi <= -math.pi:
-            x[8] = (psi + math.pi) % (2.0 * math.pi) - math.pi
+        for i in (6, 8):  # bank and heading in (-π, π]
+            ang = x[i]
+            if ang > math.pi or ang <= -math.pi:
+                x[i] = math.pi - (math.pi - ang) % (2.0 * math.pi)
         self._x = x
         self._k += 1
         self._t = self._k * self.dt_s

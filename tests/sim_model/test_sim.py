@@ -148,3 +148,17 @@ def test_turbulence_intensity_matches_sigma():
     sim = FlexibleHapSim(turbulence=True, seed=1, turbulence_sigma_w_m_s=0.5)
     w = np.array([sim._turb.step()[2] for _ in range(200_000)])
     assert np.std(w) == pytest.approx(0.5, rel=0.15)
+
+
+def test_violent_random_inputs_never_crash_and_stay_finite():
+    rng = np.random.default_rng(11)
+    sim = FlexibleHapSim(turbulence=True, seed=11)
+    for i in range(6000):
+        if i % 150 == 0:
+            cmd = SurfaceCommand(*rng.uniform(-15.0, 15.0, 3))
+        s = sim.step(cmd)
+    values = [s.v_tas_m_s, s.alpha_rad, s.beta_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s,
+              s.phi_rad, s.theta_rad, s.psi_rad, s.nz, *s.eta, *s.load_ratio.values()]
+    assert all(math.isfinite(v) for v in values)
+    assert all(math.isfinite(v) for v in sim.sensors().values())
+    assert -math.pi < s.psi_rad <= math.pi
