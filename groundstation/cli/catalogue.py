@@ -17,8 +17,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import functools
 import logging
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -56,14 +59,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
     p = commands.add_parser("list", help="list every manoeuvre with its approval state")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.set_defaults(handler=_cmd_list)
+    p.set_defaults(handler=_pipe_safe(_cmd_list))
 
     p = commands.add_parser("show", help="parameters, approval and signal properties of one manoeuvre")
     p.add_argument("id", metavar="ID")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--rate", type=float, default=DEFAULT_TABLE_RATE_HZ, metavar="HZ",
                    help="sample rate for the properties (default %(default)g Hz)")
-    p.set_defaults(handler=_cmd_show)
+    p.set_defaults(handler=_pipe_safe(_cmd_show))
 
     p = commands.add_parser("table", help="the time-indexed table as CSV on stdout")
     p.add_argument("id", metavar="ID")
@@ -72,14 +75,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--ideal", action="store_true", help="the ideal instead of the executed (rate-limited) signal")
     p.add_argument("--file-format", action="store_true",
                    help="print the complete upload file (# hapgs-table 1 header) instead of plain CSV")
-    p.set_defaults(handler=_cmd_table)
+    p.set_defaults(handler=_pipe_safe(_cmd_table))
 
     p = commands.add_parser("plot", help="plot ideal vs executed deflection, rate and spectrum")
     p.add_argument("id", metavar="ID")
     p.add_argument("-o", "--output", required=True, metavar="FILE.png", help="output image (.png, .svg or .pdf)")
     p.add_argument("--rate", type=float, default=DEFAULT_TABLE_RATE_HZ, metavar="HZ",
                    help="sample rate (default %(default)g Hz)")
-    p.set_defaults(handler=_cmd_plot)
+    p.set_defaults(handler=_pipe_safe(_cmd_plot))
+
+
+def _pipe_safe(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Exit quietly (code 1, no traceback) when the reader closes stdout early (``| head``)."""
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            code = handler(args)
+            sys.stdout.flush()
+            return code
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush is silent
+            return 1
+
+    return run
 
 
 def _catalogue(args: argparse.Namespace) -> Catalogue:

@@ -148,3 +148,18 @@ def test_write_catalogue_plots(tmp_path, catalogue):
     paths = write_catalogue_plots(tmp_path / "plots", catalogue=subset)
     assert [p.name for p in paths] == ["stab-doublet-up.png", "ail-sine-right.png"]
     assert all(p.stat().st_size > 20_000 for p in paths)
+
+
+def test_reader_closing_the_pipe_early_gives_no_traceback():
+    env = dict(os.environ, MAVLINK20="1", PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "groundstation.cli", "catalogue", "table", "stab-sweep-up", "--rate", "1000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env=env,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    first = proc.stdout.readline()
+    proc.stdout.close()  # like `| head -1`
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 1
+    assert first.startswith(b"t_s,")
+    assert "Traceback" not in err and err == ""
