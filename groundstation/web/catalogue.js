@@ -169,8 +169,14 @@
     const busy = run && !['completed', 'aborted', 'failed'].includes(run.state);
     $('#cards-list').replaceChildren(...cards.map(card => {
       const next = card.entries.find(e => e.last_run_state !== 'completed');
+      const rehearse = el('button', {class: 'small rehearse', dataset: {role: 'engineer'}}, 'Rehearse in the SITL');
+      const results = el('div', {class: 'rehearsal'});
+      rehearse.addEventListener('click', () => act(rehearse, 'rehearsing…', async () => {
+        const r = await api('POST', '/rehearsals', {card_id: card.id, plots: false});
+        renderRehearsal(results, r);
+      }).catch(() => {}));
       return el('div', {class: 'card', dataset: {card: card.id}},
-        el('h3', {}, card.name, ' ', el('span', {class: 'dim'}, `${card.id}${card.builtin ? ' (built in)' : ''}`)),
+        el('h3', {}, card.name, ' ', el('span', {class: 'dim'}, `${card.id}${card.builtin ? ' (built in)' : ''}`), ' ', rehearse),
         el('table', {class: 'list'}, ...card.entries.map(e => {
           const plan = el('button', {class: 'small plan-entry', dataset: {role: 'director', index: String(e.index)}}, 'Plan run');
           plan.addEventListener('click', () => act(plan, 'planning…', async () => {
@@ -184,9 +190,44 @@
             el('td', {}, String(e.index + 1)), el('td', {}, e.manoeuvre_id),
             el('td', {}, e.last_run_state ? el('span', {class: 'state s-' + e.last_run_state}, e.last_run_state) : el('span', {class: 'dim'}, 'not flown')),
             el('td', {}, plan));
-        })));
+        })), results);
     }));
     hapgs.applyRoles();
+  }
+
+  /* Rehearsal: every entry flown in the lockstep SITL, peaks against the limits, the verdict
+   * of the envelope watch, and V_TAS against the band drawn from the 10 Hz history. */
+  function renderRehearsal(box, r) {
+    const f = hapgs.fmt;
+    box.replaceChildren(
+      el('div', {class: 'dim small-text'}, `rehearsal: lockstep SITL, ${r.turbulence ? 'turbulence' : 'calm air'}, seed ${r.seed}`),
+      el('table', {class: 'list rehearsal-table'},
+        el('tr', {}, ...['manoeuvre', 'V_TAS min / max [m/s]', '|φ| max [°]', 'n_z min / max', 'load / target', 'verdict'].map(h => el('th', {}, h))),
+        ...r.results.map(x => {
+          const p = x.peaks, l = x.limits;
+          return el('tr', {class: x.would_abort ? 'would-abort' : '', dataset: {manoeuvre: x.manoeuvre_id}},
+            el('td', {}, x.manoeuvre_id, x.approved ? '' : el('span', {class: 'badge bad'}, ' not approved')),
+            el('td', {class: 'num'}, `${f(p.v_tas_min_m_s)} / ${f(p.v_tas_max_m_s)}`, el('span', {class: 'dim'}, ` (${f(l.v_o_min_m_s, 1)}–${f(l.v_o_max_m_s, 1)})`)),
+            el('td', {class: 'num'}, f(p.phi_max_deg, 1), el('span', {class: 'dim'}, ` (${f(l.phi_max_deg, 0)})`)),
+            el('td', {class: 'num'}, `${f(p.nz_min)} / ${f(p.nz_max)}`),
+            el('td', {class: 'num'}, f(p.load_ratio_max), el('span', {class: 'dim'}, ` (${f(l.load_ratio_max, 2)})`)),
+            el('td', {class: 'verdict'}, x.would_abort
+              ? el('span', {class: 'badge bad'}, `WOULD ABORT at ${f(x.abort_t_s, 1)} s: ${x.abort_reason}`)
+              : el('span', {class: 'badge ok'}, 'no abort')));
+        })),
+      ...r.results.filter(x => x.history && x.history.t_s).map(x => {
+        const svg = document.createElementNS('http://www.w3.org/2000/svg', 'svg');
+        svg.setAttribute('viewBox', '0 0 640 180');
+        svg.setAttribute('class', 'plot');
+        svg.dataset.manoeuvre = x.manoeuvre_id;
+        hapgs.plot.linePlot(svg, {
+          series: [{x: x.history.t_s, y: x.history.v_tas_m_s, cls: 'executed', label: `${x.manoeuvre_id}: V_TAS [m/s]`}],
+          hlines: [{y: x.limits.v_o_min_m_s, cls: 'soft', label: 'V_O,min'}, {y: x.limits.v_o_max_m_s, cls: 'soft', label: 'V_O,max'}],
+          vlines: x.would_abort && x.abort_t_s != null ? [{x: x.abort_t_s, cls: 'hard', label: 'envelope watch aborts here'}] : [],
+          xlabel: 't [s]',
+        });
+        return svg;
+      }));
   }
 
   hapgs.screens.cards = {

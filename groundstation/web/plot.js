@@ -1,6 +1,6 @@
 /* Tiny SVG line plots for the console: no library, no build step.
  *
- * linePlot(svg, {series: [{x: [...], y: [...], cls, label, dash}], hlines: [{y, cls, label}],
+ * linePlot(svg, {series: [{x: [...], y: [...], cls, label, dash}], hlines: [{y, cls, label}], vlines: [{x, cls, label}],
  *                xlabel, ylabel, yRange: [lo, hi] | undefined})
  * draws into the <svg> (its viewBox gives the size) and returns the number of points drawn.
  */
@@ -82,6 +82,11 @@ function linePlot(svg, opts) {
   for (const h of hlines) {
     svg.appendChild(svgEl('line', {x1: m.l, x2: W - m.r, y1: sy(h.y), y2: sy(h.y), class: 'limit ' + (h.cls || '')}));
     if (h.label) svg.appendChild(svgEl('text', {x: m.l + 4, y: sy(h.y) - 3, class: 'limit-label'}, h.label));
+  }
+  for (const v of opts.vlines || []) {
+    if (v.x < xmin || v.x > xmax) continue;
+    svg.appendChild(svgEl('line', {x1: sx(v.x), x2: sx(v.x), y1: m.t, y2: H - m.b, class: 'limit ' + (v.cls || '')}));
+    if (v.label) svg.appendChild(svgEl('text', {x: sx(v.x) + 3, y: m.t + 12, class: 'limit-label'}, v.label));
   }
   let drawn = 0;
   series.forEach((s, i) => {

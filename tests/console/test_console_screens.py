@@ -218,3 +218,33 @@ def test_director_plans_a_card_entry_from_the_cards_screen(page, console_server)
     assert (run["card_id"], run["card_index"], run["manoeuvre_id"]) == ("console-card", 1, "ail-121-left")
     page.keyboard.press("Space")                         # and abort it again, from the keyboard
     page.wait_for_function("document.querySelector('#run-state').textContent === 'aborted'")
+
+
+def test_engineer_rehearses_a_card_and_sees_which_entry_would_abort(page, console_server):
+    # An over-strong stabiliser input, proposed but not approved: rehearsal is for exactly this.
+    spec = api(console_server, "viewer", "GET", "/catalogue/stab-13211-long-down").json()["spec"]
+    spec.update(id="stab-13211-long-down-rehearse", amplitude_deg=8.0, base_duration_s=1.5, label="too strong")
+    assert api(console_server, "engineer", "POST", "/catalogue/proposals",
+               json={"spec": spec, "note": "does it abort?"}).status_code == 201
+    card = api(console_server, "engineer", "POST", "/cards", json={
+        "id": "rehearse-card", "name": "Rehearsal card",
+        "entries": ["rud-doublet-short-left", "stab-13211-long-down-rehearse"]})
+    assert card.status_code == 201, card.text
+
+    sign_in(page, console_server.tokens["engineer"])
+    page.goto("/#cards")
+    page.click(".card[data-card='rehearse-card'] button.rehearse")
+    page.wait_for_selector(".card[data-card='rehearse-card'] .rehearsal-table tr[data-manoeuvre]", timeout=60_000)
+    rows = {r.get_attribute("data-manoeuvre"): r for r in
+            page.query_selector_all(".card[data-card='rehearse-card'] .rehearsal-table tr[data-manoeuvre]")}
+    assert set(rows) == {"rud-doublet-short-left", "stab-13211-long-down-rehearse"}
+    assert "no abort" in rows["rud-doublet-short-left"].inner_text()
+    assert "WOULD ABORT" in rows["stab-13211-long-down-rehearse"].inner_text()
+    assert "not approved" in rows["stab-13211-long-down-rehearse"].inner_text()
+    assert len(page.query_selector_all(".card[data-card='rehearse-card'] .rehearsal svg.plot path.series")) == 2
+    # The abort time is marked on the over-strong entry's plot, and only there.
+    marks = page.query_selector_all(".card[data-card='rehearse-card'] .rehearsal svg.plot line.limit.hard")
+    assert len(marks) == 1
+    assert page.query_selector(
+        ".rehearsal svg.plot[data-manoeuvre='stab-13211-long-down-rehearse'] line.limit.hard") is not None
+    screenshot(page, "rehearsal")
