@@ -128,3 +128,27 @@ def test_disarm_and_rearm(player_setup):
     assert denied.result == mavlink.MAV_RESULT_DENIED and denied.result_param2 == 8
     assert gcs.command(CMD_ARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
     assert gcs.command(CMD_START).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_recovery_autopilot_levels_the_wings_after_an_abort(player_setup):
+    vehicle, gcs, ftp = player_setup
+    for stream in (mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+                   mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW):
+        gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, stream, -1)  # 30 s of flight, quickly
+    data, content_hash = catalogue_table("ail-121-left")
+    assert upload_and_verify(gcs, ftp, data, content_hash).result == mavlink.MAV_RESULT_ACCEPTED
+    arm_and_start(gcs)
+    peak_bank = 0.0
+    for _ in range(600):
+        vehicle.step()
+        peak_bank = max(peak_bank, abs(np.degrees(vehicle.core.aircraft.phi_rad)))
+    assert peak_bank > 2.0  # the manoeuvre banked the aircraft
+    gcs.command(CMD_ABORT)
+    vehicle.run_for(3.0)
+    assert vehicle.core.player.mode == FlightMode.HOLD
+    hold_altitude = vehicle.core.aircraft.alt_m
+    vehicle.run_for(25.0)
+    s = vehicle.core.aircraft
+    assert abs(np.degrees(s.phi_rad)) < 1.0
+    assert abs(s.v_tas_m_s - vehicle.core.params["HPG_TRIM_V"]) < 0.5
+    assert abs(s.alt_m - hold_altitude) < 5.0
