@@ -100,6 +100,10 @@ MIGRATIONS: Sequence[str] = (
         detail_json TEXT NOT NULL DEFAULT '{}'
     );
     """,
+    # 2: what the recorder wrote, filled when a flight closes
+    """
+    ALTER TABLE flights ADD COLUMN recording_stats_json TEXT NOT NULL DEFAULT '{}'
+    """,
 )
 
 

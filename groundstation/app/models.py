@@ -88,12 +88,14 @@ class FlightRow:
     opened_at: str
     closed_at: str | None
     recording_files: list[str]
+    recording_stats: dict[str, Any]
 
     @classmethod
     def from_row(cls, row: sqlite3.Row) -> "FlightRow":
         data = dict(row)
         data["metadata"] = json.loads(data.pop("metadata_json"))
         data["recording_files"] = json.loads(data.pop("recording_files_json"))
+        data["recording_stats"] = json.loads(data.pop("recording_stats_json"))
         return cls(**data)
 
 

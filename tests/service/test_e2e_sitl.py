@@ -90,7 +90,8 @@ def test_approve_upload_verify_arm_start_complete_recorded(sitl_api: Api) -> Non
     v = [m["v_tas_m_s"] for m in seen["telemetry"] if m["v_tas_m_s"] is not None]
     assert v and 8.0 < min(v) and max(v) < 12.5
     assert all("margins" in m and "v_o_min" in m["margins"] for m in seen["envelope"])
-    assert api.post(f"/flights/{flight['id']}/close").status_code == 200
+    closed = api.post(f"/flights/{flight['id']}/close").json()
+    assert closed["state"] == "closed" and closed["recording"]["messages"] > 500
     # the recording downloads and holds the flight metadata, MAVLink and the manoeuvre events
     blob = api.get(f"/flights/{flight['id']}/recording")
     assert blob.status_code == 200 and blob.headers["content-type"] == "application/octet-stream"

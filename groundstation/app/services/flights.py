@@ -94,7 +94,8 @@ class FlightService:
         stats: dict[str, Any] = {}
         if self._recorder is not None:
             stats = self._recorder.stop_recording() or {}
-        self._db.execute("UPDATE flights SET state='closed', closed_at=? WHERE id=?", (utc_now(), flight_id))
+        self._db.execute("UPDATE flights SET state='closed', closed_at=?, recording_stats_json=? WHERE id=?",
+                         (utc_now(), json.dumps(stats, default=str), flight_id))
         return self.get(flight_id)
 
     def recording_path(self, flight_id: int, segment: int = 0) -> Path:
@@ -120,5 +121,6 @@ class FlightService:
             "state": flight.state, "opened_by": flight.opened_by, "opened_at": flight.opened_at,
             "closed_at": flight.closed_at,
             "recording": {"file": flight.recording_files[0] if flight.recording_files else None,
-                          "files": flight.recording_files, "size_bytes": int(sum(sizes)), "messages": None},
+                          "files": flight.recording_files, "size_bytes": int(sum(sizes)),
+                          "messages": flight.recording_stats.get("messages")},
         }
