@@ -104,7 +104,7 @@ class CommandHandler:
             except CommandRefused as exc:
                 raise _Ack(mavlink.MAV_RESULT_DENIED, exc.reason, str(exc)) from exc
             finally:
-                v._flush_transitions()  # noqa: SLF001 - report the new state before the ack
+                v.report_player()  # the new state goes out before the ack
         elif command == CMD_ABORT:
             v.abort(AbortReason.GROUND_COMMAND)
         else:
@@ -136,7 +136,7 @@ class CommandHandler:
                                     f"content hash {table.content_hash[7:23]} not the approved one")
         except TableRejected as exc:
             v.player.reject()
-            v._flush_transitions()  # noqa: SLF001
+            v.report_player()
             raise _Ack(mavlink.MAV_RESULT_DENIED, exc.reason, str(exc)) from exc
         v.player.load(table, actual_crc)
-        v._flush_transitions()  # noqa: SLF001
+        v.report_player()

@@ -93,14 +93,12 @@ class FtpServer:
             if handler is None:
                 raise _Nak(FtpErrorCode.UNKNOWN_COMMAND)
             result = handler(self, req)
-        except _Nak as nak:
+        except (_Nak, OSError) as exc:
+            nak = exc if isinstance(exc, _Nak) else _nak_for(exc)
             self.counters["naks"] += 1
-            data = bytes([nak.code]) + (bytes([nak.errno_value & 0xFF]) if nak.code == FtpErrorCode.FAIL_ERRNO else b"")
-            return [self._reply(req, Opcode.NAK, data)]
-        except OSError as exc:
-            nak = _nak_for(exc)
-            self.counters["naks"] += 1
-            data = bytes([nak.code]) + (bytes([nak.errno_value & 0xFF]) if nak.code == FtpErrorCode.FAIL_ERRNO else b"")
+            data = bytes([nak.code])
+            if nak.code == FtpErrorCode.FAIL_ERRNO:
+                data += bytes([nak.errno_value & 0xFF])
             return [self._reply(req, Opcode.NAK, data)]
         return result if isinstance(result, list) else [result]
 

@@ -332,6 +332,11 @@ class VehicleCore:
             return AbortReason.NEAR_VNE
         return AbortReason.NONE
 
+    @property
+    def last_gcs_heartbeat_s(self) -> float | None:
+        """Link-clock time of the last GCS HEARTBEAT heard (None: never), seconds."""
+        return self._last_gcs_heartbeat_s
+
     def gcs_lost(self) -> bool:
         """True when a GCS heartbeat was heard once and none for longer than HPG_GCS_TMO."""
         last = self._last_gcs_heartbeat_s
@@ -340,7 +345,7 @@ class VehicleCore:
     def abort(self, reason: AbortReason) -> bool:
         """Abort (ground command or onboard safety); reports the change at once."""
         aborted = self.player.abort(reason)
-        self._flush_transitions()
+        self.report_player()
         return aborted
 
     def step(self) -> AircraftState:
@@ -355,11 +360,12 @@ class VehicleCore:
         self.command = self.player.tick(self.aircraft, rate_limit_deg_s=self.params["HPG_RATE_LIM"])
         self.aircraft = self.sim.step(self.command)
         self.tick += 1
-        self._flush_transitions()
+        self.report_player()
         self._telemetry()
         return self.aircraft
 
-    def _flush_transitions(self) -> None:
+    def report_player(self) -> None:
+        """Send STATUSTEXT for each player transition and the PLY_* values if anything changed."""
         texts = self.player.pop_transitions()
         for text in texts:
             self.status_text(text)

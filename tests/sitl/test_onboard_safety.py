@@ -28,7 +28,7 @@ def test_gcs_heartbeat_loss_aborts_after_timeout(vehicle_factory, gcs_factory):
     gcs = gcs_factory(vehicle)  # sends one GCS heartbeat, then falls silent
     vehicle.run_for(0.2)
     _running(vehicle, gcs)
-    last_heartbeat_s = vehicle.core._last_gcs_heartbeat_s  # noqa: SLF001
+    last_heartbeat_s = vehicle.core.last_gcs_heartbeat_s
     timeout_s = vehicle.core.params["HPG_GCS_TMO"]
     abort_t = None
     while vehicle.core.t_s < 6.0:
