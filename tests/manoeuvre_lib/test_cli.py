@@ -151,15 +151,15 @@ def test_write_catalogue_plots(tmp_path, catalogue):
 
 
 def test_reader_closing_the_pipe_early_gives_no_traceback():
+    """Like ``hapgs catalogue table ... | true``: the reader is gone before the first write."""
     env = dict(os.environ, MAVLINK20="1", PYTHONPATH=str(ROOT))
+    read_end, write_end = os.pipe()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "groundstation.cli", "catalogue", "table", "stab-sweep-up", "--rate", "1000"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env=env,
+        [sys.executable, "-m", "groundstation.cli", "catalogue", "table", "stab-doublet-up"],
+        stdout=write_end, stderr=subprocess.PIPE, cwd=ROOT, env=env,
     )
-    assert proc.stdout is not None and proc.stderr is not None
-    first = proc.stdout.readline()
-    proc.stdout.close()  # like `| head -1`
-    err = proc.stderr.read().decode()
-    assert proc.wait(timeout=60) == 1
-    assert first.startswith(b"t_s,")
-    assert "Traceback" not in err and err == ""
+    os.close(write_end)
+    os.close(read_end)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert b"Traceback" not in err and err == b""
