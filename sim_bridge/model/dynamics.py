@@ -80,6 +80,13 @@ class Dynamics:
         self.f2_da = p.mode2_aileron_m_s2
         self.chi1 = p.mode1_lift_weight * 0.9  # wing share of the lift-curve slope
         self.de_sat = math.radians(p.stab_saturation_deg)
+        # outboard (aileron) sections: local stall of one wing in rolling/turning flight
+        self.y_a = p.aileron_station_frac * 0.5 * p.span_m
+        self.tau_a = p.aileron_tau
+        self.sin_gamma = math.sin(math.radians(p.outer_dihedral_deg))
+        self.tip_drop = p.tip_stall_drop
+        self.tip_cl_share = p.outer_panel_area_m2 / p.wing_area_m2
+        self.tip_roll = (p.qbar_trim_pa * p.outer_panel_area_m2 * self.y_a / p.ixx_kg_m2)
         # Filled by deriv(): auxiliary outputs at the last evaluated point.
         self.aux: tuple[float, ...] = ()
 
@@ -132,7 +139,20 @@ class Dynamics:
             cl_alpha_part = self.cl_a * alpha
             cd_stall = 0.0
             stalled = 0.0
-        cl_flex = -self.cl_a * self.chi1 * e1d / vv
+        # outboard sections: roll rate, aileron and dihedral × sideslip change the local AoA
+        d_local = p * self.y_a / vv + self.tau_a * da + beta * self.sin_gamma
+        ex_r = alpha + d_local - self.alpha_stall
+        ex_l = alpha - d_local - self.alpha_stall
+        tip_r = min(ex_r / _STALL_WIDTH_RAD, 1.0) if ex_r > 0.0 else 0.0
+        tip_l = min(ex_l / _STALL_WIDTH_RAD, 1.0) if ex_l > 0.0 else 0.0
+        if tip_r > 0.0 or tip_l > 0.0:
+            stalled = 1.0
+            cl_tip = -self.tip_drop * self.tip_cl_share * (tip_r + tip_l)
+            roll_tip = kq * self.tip_roll * self.tip_drop * (tip_r - tip_l)  # wing drop
+        else:
+            cl_tip = 0.0
+            roll_tip = 0.0
+        cl_flex = -self.cl_a * self.chi1 * e1d / vv + cl_tip
         cl_rest = self.cl_q * q * self.c * inv2v + self.cl_de * de
         cl = self.cl_trim + cl_alpha_part + cl_rest + cl_flex
         cl_lin = self.cl_trim + self.cl_a * alpha + cl_rest
@@ -164,7 +184,7 @@ class Dynamics:
         roll_aero = kq * (self.l_b * beta + self.l_da * da + self.l_dr * dr) + kqv * (
             self.l_p * p + self.l_r * r
         )
-        pdot = roll_aero + self.gyro_p * q * r
+        pdot = roll_aero + roll_tip + self.gyro_p * q * r
         qdot = (
             kq * (self.m_a * alpha + self.m_de * de + self.m_stall * frac)
             + kqv * self.m_q * q

@@ -115,6 +115,11 @@ class AircraftParams:
     clmax_margin: float = 1.0  # C_Lmax = clmax_margin * 2 m g / (rho V_S² S)
     cl_drop_post_stall: float = 0.35  # lift lost over 4° beyond the stall angle
     cm_stall: float = -0.08  # pitch break at stall (nose down)
+    aileron_tau: float = 0.4  # local AoA change per aileron deflection (outboard section)
+    aileron_station_frac: float = 0.75  # spanwise station of the outboard section / semi-span
+    outer_dihedral_deg: float = 12.0  # paper 2.1: outer wing sections
+    outer_panel_area_m2: float = 6.0  # one outer panel (assumption)
+    tip_stall_drop: float = 0.5  # local lift lost when the outboard section stalls
     stab_saturation_deg: float = 6.0  # HTP lift: δ_eff = s tanh(δ / s); 0 = linear
     # --- assumptions: flexible modes (paper gives shapes, not numbers) -----------------
     mode_freq_hz: tuple[float, float, float] = (1.0, 2.4, 3.3)

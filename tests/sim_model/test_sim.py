@@ -162,3 +162,23 @@ def test_violent_random_inputs_never_crash_and_stay_finite():
     assert all(math.isfinite(v) for v in values)
     assert all(math.isfinite(v) for v in sim.sensors().values())
     assert -math.pi < s.psi_rad <= math.pi
+
+
+def test_outboard_wing_stalls_first_with_aileron_near_the_stall_angle():
+    p = AircraftParams()
+    dyn = Dynamics(p)
+    alpha = p.alpha_stall_rad - math.radians(2.0)  # symmetric wing still attached
+    x = dyn.trim_state()
+    x[0], x[2] = 8.0 * math.cos(alpha), 8.0 * math.sin(alpha)
+    dyn.deriv(x, 0.0, math.radians(2.0), 0.0)
+    assert dyn.aux[13] == 0.0
+    pdot_small = dyn.aux[7]
+    dyn.deriv(x, 0.0, math.radians(15.0), 0.0)
+    assert dyn.aux[13] == 1.0  # the right outboard section (aileron down) stalls
+    pdot_full = dyn.aux[7]
+    # the wing drop eats the aileron's rolling moment: far less than 7.5 x the 2° value
+    assert 0.0 > pdot_full > 7.5 * pdot_small * 0.6
+
+
+def test_table5_manoeuvres_never_stall(flown, catalogue):
+    assert not any(flown(mid).stalled.any() for mid in catalogue)
