@@ -24,6 +24,7 @@ Examples
 
 from __future__ import annotations
 
+import itertools
 import logging
 import queue
 import threading
@@ -124,6 +125,9 @@ class MavlinkLink:
         self._primary: tuple[int, int] | None = None
         self._pending_sync: dict[int, int] = {}
         self._flush_requests: queue.SimpleQueue[threading.Event] = queue.SimpleQueue()
+        self._batched = bool(getattr(transport, "batched", False))
+        self._flush_tokens: dict[int, threading.Event] = {}
+        self._tokens = itertools.count(1)
         self._closing = threading.Event()
         self._heartbeat_stop: threading.Event | None = None
         self.failure: Exception | None = None
@@ -256,7 +260,11 @@ class MavlinkLink:
     def flush(self, *, timeout_s: float = 5.0) -> None:
         """Block until everything received before this call has been decoded and delivered."""
         marker = threading.Event()
-        if self._reader.is_alive():
+        if self._batched and self._reader.is_alive():
+            token = next(self._tokens)
+            self._flush_tokens[token] = marker
+            self._transport.send_flush_marker(token)  # comes back behind everything received so far
+        elif self._reader.is_alive():
             self._flush_requests.put(marker)  # the reader drains the kernel buffer first
         else:
             self._queue.put(marker)
@@ -373,6 +381,9 @@ class MavlinkLink:
                 _log.exception("send subscriber failed")
 
     def _read_loop(self) -> None:
+        if self._batched:
+            self._read_batches()
+            return
         recv, put, now = self._transport.recv, self._queue.put, time.time_ns
         flushes = self._flush_requests
         try:
@@ -392,8 +403,33 @@ class MavlinkLink:
             while not flushes.empty():
                 put(flushes.get())
 
+    def _read_batches(self) -> None:
+        recv_batch, put = self._transport.recv_batch, self._queue.put
+        try:
+            while not self._closing.is_set():
+                records, tokens = recv_batch(0.05)
+                if not records:
+                    continue
+                if tokens:
+                    for recv_ns, data in records:
+                        if recv_ns < 0:
+                            marker = self._flush_tokens.pop(int.from_bytes(data, "little"), None)
+                            if marker is not None:
+                                put(marker)
+                        else:
+                            put((recv_ns, data))
+                else:
+                    put(records)  # one queue item per batch
+        except LinkError as exc:
+            _log.warning("link receive stopped: %s", exc)
+            self.failure = exc
+        finally:
+            for marker in list(self._flush_tokens.values()):
+                put(marker)
+            self._flush_tokens.clear()
+
     def _decode_loop(self) -> None:
-        get, codec, c = self._queue.get, self._rx, self._c
+        get, decode = self._queue.get, self._decode_chunk
         while True:
             item = get()
             if item is None:
@@ -401,20 +437,28 @@ class MavlinkLink:
             if isinstance(item, threading.Event):
                 item.set()
                 continue
-            recv_ns, data = item
-            c["chunks"] += 1
-            c["bytes"] += len(data)
-            messages = codec.parse_buffer(data)
-            if self._datagram:
-                if codec.buf_len():
-                    c["truncated"] += 1
-                    _reset_parser(codec)
-            elif codec.buf_index > _COMPACT_AT:
-                del codec.buf[: codec.buf_index]
-                codec.buf_index = 0
-            if messages:
-                for msg in messages:
-                    self._handle(msg, recv_ns)
+            if isinstance(item, list):
+                for recv_ns, data in item:
+                    decode(recv_ns, data)
+                continue
+            decode(*item)
+
+    def _decode_chunk(self, recv_ns: int, data: bytes) -> None:
+        codec, c = self._rx, self._c
+        c["chunks"] += 1
+        c["bytes"] += len(data)
+        messages = codec.parse_buffer(data)
+        if self._datagram:
+            if codec.buf_len():
+                c["truncated"] += 1
+                _reset_parser(codec)
+        elif codec.buf_index > _COMPACT_AT:
+            del codec.buf[: codec.buf_index]
+            codec.buf_index = 0
+        if messages:
+            handle = self._handle
+            for msg in messages:
+                handle(msg, recv_ns)
 
     def _handle(self, msg: Any, recv_ns: int) -> None:
         kind = type(msg)

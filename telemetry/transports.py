@@ -152,11 +152,15 @@ def _wait_readable(sock: socket.socket | int, timeout_s: float) -> bool:
 
 
 class UdpTransport:
-    """UDP in either direction; ``listen`` binds the given address, else sends to it."""
+    """UDP in either direction; ``listen`` binds the given address, else sends to it.
+
+    With ``pump=True`` (the default) a :class:`~telemetry.udp_pump.UdpPump` process drains
+    the socket and :meth:`recv_batch` hands out whole batches; ``recv`` is then unused.
+    """
 
     datagram = True
 
-    def __init__(self, endpoint: Endpoint, *, listen: bool) -> None:
+    def __init__(self, endpoint: Endpoint, *, listen: bool, pump: bool = True) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         _grow_receive_buffer(self._sock)
         self._peer: tuple[str, int] | None = None
@@ -168,6 +172,53 @@ class UdpTransport:
         self._listen = listen
         self._timeout_s: float | None = None
         self._buffer = bytearray(_MAX_DATAGRAM)
+        self._pump = None
+        self._marker_sock: socket.socket | None = None
+        if pump:
+            from telemetry.udp_pump import UdpPump
+
+            try:
+                self._pump = UdpPump(self._sock)
+            except OSError as exc:  # no subprocess possible: fall back to the reader thread
+                _log_fallback(exc)
+            else:
+                self._marker_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._marker_sock.bind(("127.0.0.1", 0))
+                self._marker_peer = self._marker_sock.getsockname()
+
+    @property
+    def batched(self) -> bool:
+        """Whether :meth:`recv_batch` (the pump) is in use."""
+        return self._pump is not None
+
+    def recv_batch(self, timeout_s: float) -> tuple[list[tuple[int, bytes]], list[int]]:
+        """Datagrams the pump forwarded within ``timeout_s``, and flush tokens seen among them."""
+        assert self._pump is not None
+        try:
+            records = self._pump.read(timeout_s)
+        except EOFError as exc:
+            raise LinkError(str(exc)) from exc
+        if not records:
+            return [], []
+        out: list[tuple[int, bytes]] = []
+        tokens: list[int] = []
+        peer = None
+        for recv_ns, data, source in records:
+            if source == self._marker_peer and data[:8] == _MARKER:
+                tokens.append(int.from_bytes(data[8:16], "little"))
+                out.append((-1, data[8:16]))  # keeps the marker's place in the order
+                continue
+            out.append((recv_ns, data))
+            peer = source
+        if self._listen and peer is not None:
+            self._peer = peer
+        return out, tokens
+
+    def send_flush_marker(self, token: int) -> None:
+        """Send a marker datagram to ourselves; it comes back after everything before it."""
+        assert self._marker_sock is not None
+        host, port = self._sock.getsockname()
+        self._marker_sock.sendto(_MARKER + token.to_bytes(8, "little"), ("127.0.0.1" if host == "0.0.0.0" else host, port))
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -202,7 +253,20 @@ class UdpTransport:
             raise LinkError(f"UDP send to {peer} failed: {exc}") from exc
 
     def close(self) -> None:
+        if self._pump is not None:
+            self._pump.close()
+        if self._marker_sock is not None:
+            self._marker_sock.close()
         self._sock.close()
+
+
+_MARKER = b"HPGFLUSH"
+
+
+def _log_fallback(exc: OSError) -> None:
+    import logging
+
+    logging.getLogger(__name__).warning("UDP pump process not started (%s); reading in a thread", exc)
 
 
 def _grow_receive_buffer(sock: socket.socket) -> None:

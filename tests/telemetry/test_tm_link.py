@@ -196,14 +196,14 @@ def test_gcs_heartbeat_one_hertz_and_switchable():
 
 def test_clock_offset_from_boot_time_and_timesync(udp_link, vehicle):
     boot_utc_ns = time.time_ns() - 3_600_000_000_000  # the vehicle booted an hour ago
-    for _ in range(20):
+    for _ in range(60):
         now = time.time_ns()
         vehicle.send(attitude((now - boot_utc_ns) // 1_000_000))
-        time.sleep(0.002)
+        time.sleep(0.005)
     udp_link.flush()
     est = udp_link.clock_offset()
-    assert est.method == "timestamps"
-    assert abs(est.offset_ns - boot_utc_ns) < 20_000_000  # ms resolution + loopback latency
+    assert est.method == "timestamps" and est.samples == 60
+    assert 0 <= est.offset_ns - boot_utc_ns < 30_000_000  # never early; ms resolution + smallest loopback latency
 
     stop = threading.Event()
 
