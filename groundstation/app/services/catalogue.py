@@ -51,14 +51,15 @@ class Definition:
     spec: Any  # manoeuvre_lib.ManoeuvreSpec
     approval: dict[str, str] | None
     source: str  # "packaged" | "proposal"
+    content_hash: str = ""  # of ``spec``, computed once (a frozen spec cannot change)
 
-    @property
-    def content_hash(self) -> str:
-        return self.spec.content_hash
+    @classmethod
+    def of(cls, manoeuvre_id: str, spec: Any, approval: dict[str, str] | None, source: str) -> "Definition":
+        return cls(manoeuvre_id, spec, approval, source, spec.content_hash)
 
     @property
     def approved(self) -> bool:
-        return self.approval is not None and self.approval.get("content_hash") == self.spec.content_hash
+        return self.approval is not None and self.approval.get("content_hash") == self.content_hash
 
 
 def _approval_dict(approval: Any) -> dict[str, str] | None:
@@ -82,7 +83,9 @@ class CatalogueService:
         self._packaged: dict[str, Definition] = {}
         for entry in entries:
             spec = entry.spec
-            self._packaged[spec.id] = Definition(spec.id, spec, _approval_dict(entry.approval), "packaged")
+            self._packaged[spec.id] = Definition.of(spec.id, spec, _approval_dict(entry.approval), "packaged")
+        self._properties: dict[str, dict[str, Any]] = {}
+        self._parsed: dict[str, Any] = {}  # proposal spec JSON -> ManoeuvreSpec (parsing validates: cache it)
 
     # -- reading -------------------------------------------------------------------------
     def ids(self) -> list[str]:
@@ -105,18 +108,27 @@ class CatalogueService:
         """The effective definition of ``manoeuvre_id``; :class:`NotFound` naming ``field``."""
         proposal = self._latest_approved(manoeuvre_id)
         if proposal is not None:
-            spec = self._lib.ManoeuvreSpec.from_dict(proposal.spec)
-            approval = {"approved_by": proposal.approved_by or "", "approved_at": proposal.approved_at or "",
-                        "basis": proposal.basis or "", "content_hash": proposal.content_hash}
-            return Definition(manoeuvre_id, spec, approval, "proposal")
+            return self._from_proposal(proposal)
         if manoeuvre_id in self._packaged:
             return self._packaged[manoeuvre_id]
         row = self._db.query_one(  # a new manoeuvre that is only proposed: visible, not flyable
             "SELECT * FROM proposals WHERE manoeuvre_id=? ORDER BY id DESC LIMIT 1", (manoeuvre_id,))
         if row is not None:
             pending = ProposalRow.from_row(row)
-            return Definition(manoeuvre_id, self._lib.ManoeuvreSpec.from_dict(pending.spec), None, "proposal")
+            return Definition.of(manoeuvre_id, self._spec(pending.spec), None, "proposal")
         raise NotFound(f"no manoeuvre with id {manoeuvre_id!r} in the catalogue", field=field)
+
+    def _spec(self, spec_dict: dict[str, Any]) -> Any:
+        key = json.dumps(spec_dict, sort_keys=True)
+        spec = self._parsed.get(key)
+        if spec is None:
+            spec = self._parsed[key] = self._lib.ManoeuvreSpec.from_dict(spec_dict)
+        return spec
+
+    def _from_proposal(self, proposal: ProposalRow) -> Definition:
+        approval = {"approved_by": proposal.approved_by or "", "approved_at": proposal.approved_at or "",
+                    "basis": proposal.basis or "", "content_hash": proposal.content_hash}
+        return Definition.of(proposal.manoeuvre_id, self._spec(proposal.spec), approval, "proposal")
 
     def require_approved(self, manoeuvre_id: str, *, field: str = "body.manoeuvre_id") -> Definition:
         """The definition if approved and unchanged; :class:`Conflict` ``not_approved`` otherwise."""
@@ -146,14 +158,31 @@ class CatalogueService:
         }
 
     def list(self) -> list[dict[str, Any]]:
+        """Summaries of every effective definition (three queries, whatever the catalogue size)."""
         pending = self.pending_counts()
-        return [self.summary(self.get(i), pending.get(i, 0)) for i in self.ids()]
+        approved: dict[str, ProposalRow] = {}
+        for row in self._db.query("SELECT * FROM proposals WHERE status='approved' ORDER BY approved_at, id"):
+            approved[row["manoeuvre_id"]] = ProposalRow.from_row(row)  # newest wins
+        out = []
+        for manoeuvre_id in self.ids():
+            if manoeuvre_id in approved:
+                definition = self._from_proposal(approved[manoeuvre_id])
+            elif manoeuvre_id in self._packaged:
+                definition = self._packaged[manoeuvre_id]
+            else:
+                definition = self.get(manoeuvre_id)
+            out.append(self.summary(definition, pending.get(manoeuvre_id, 0)))
+        return out
 
     def properties(self, spec: Any) -> dict[str, Any]:
-        """Signal properties of the executed (rate-limited) signal, JSON-able."""
-        designed = self._lib.design(spec)
-        signal = getattr(designed, "executed", designed)
-        return jsonable(self._lib.signal_properties(signal))
+        """Signal properties of the executed (rate-limited) signal, JSON-able (cached by content hash)."""
+        key = spec.content_hash
+        cached = self._properties.get(key)
+        if cached is None:
+            designed = self._lib.design(spec)
+            signal = getattr(designed, "executed", designed)
+            cached = self._properties[key] = jsonable(self._lib.signal_properties(signal))
+        return cached
 
     def detail(self, manoeuvre_id: str) -> dict[str, Any]:
         definition = self.get(manoeuvre_id)
