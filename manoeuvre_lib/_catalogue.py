@@ -292,6 +292,13 @@ def load_catalogue(path: str | os.PathLike[str] | None = None) -> Catalogue:
     if path is None:
         data = resources.files("manoeuvre_lib").joinpath("catalogue.toml").read_bytes()
         return _parse(data, "manoeuvre_lib/catalogue.toml")
-    with open(path, "rb") as handle:
-        data = handle.read()
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read()
+    except (FileNotFoundError, PermissionError):
+        raise
+    except OSError as exc:  # a folder, a device, ...: still the user's mistake, named
+        raise ManoeuvreDefinitionError(
+            f"catalogue {os.fspath(path)!r} cannot be read: {exc.strerror or exc}", field="catalogue"
+        ) from exc
     return _parse(data, os.fspath(path))

@@ -237,3 +237,9 @@ def test_spec_built_with_plain_strings_equals_the_catalogue_one(catalogue):
                          direction="down", pattern="3211", base_duration_s=1.0, step_factors=[0.8, -1.2, 1.1, -1.1])
     assert factors.step_factors == (0.8, -1.2, 1.1, -1.1)
     hash(factors)
+
+
+def test_catalogue_path_that_is_a_folder(tmp_path):
+    with pytest.raises(ManoeuvreDefinitionError) as info:
+        load_catalogue(tmp_path)
+    assert info.value.field == "catalogue" and str(tmp_path) in str(info.value)
