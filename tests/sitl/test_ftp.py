@@ -232,3 +232,39 @@ def test_fast_framing_matches_pymavlink_bytes():
     for seq, msg in enumerate(messages):
         ours.seq = theirs.seq = seq
         assert pack_frame(msg, ours) == bytes(msg.pack(theirs))
+
+
+class LossyLink:
+    """Drops every ``n``-th FTP message each way: lost requests and lost answers (a real fault)."""
+
+    def __init__(self, link, *, drop_every_tx: int = 4, drop_every_rx: int = 5):
+        self.link = link
+        self.tx = self.rx = 0
+        self.drop_every_tx, self.drop_every_rx = drop_every_tx, drop_every_rx
+
+    def send(self, msg):
+        self.tx += 1
+        if self.tx % self.drop_every_tx:
+            self.link.send(msg)
+
+    def subscribe(self, callback, *, types=None):
+        def lossy(received):
+            self.rx += 1
+            if self.rx % self.drop_every_rx:
+                callback(received)
+        return self.link.subscribe(lossy, types=types)
+
+    def close(self):
+        pass
+
+
+def test_client_recovers_from_lost_requests_and_answers(ftp_setup):
+    vehicle, gcs, _ftp = ftp_setup
+    data = random.Random(7).randbytes(3000)
+    with FtpClient(LossyLink(gcs), timeout_s=0.1, retries=6) as ftp:
+        ftp.upload("/hapgs/lossy.bin", data)
+        assert vehicle.core.vfs.read("/hapgs/lossy.bin") == data
+        assert ftp.download("/hapgs/lossy.bin") == data
+        assert ftp.crc32("/hapgs/lossy.bin") == ftp_crc32(data)
+    # lost answers were re-sent from the server's memory of its last reply, not re-executed
+    assert vehicle.core.ftp.counters["duplicates"] > 0
