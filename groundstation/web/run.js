@@ -205,6 +205,14 @@
     hapgs.applyRoles();
   }
 
+  // Without the live stream (reconnecting), keep the run state current by polling.
+  setInterval(() => {
+    const st = hapgs.state;
+    const live = st.ws && st.ws.readyState === 1;
+    if (live || !st.me || !st.run || TERMINAL.includes(st.run.state)) return;
+    api('GET', `/runs/${st.run.id}`).then(run => { st.run = run; renderRun(); }).catch(() => {});
+  }, 2000);
+
   hapgs.screens.run = {
     show: refresh,
     refresh: () => refresh().catch(() => {}),
