@@ -446,7 +446,25 @@ class MavlinkLink:
     def _decode_chunk(self, recv_ns: int, data: bytes) -> None:
         codec, c = self._rx, self._c
         c["chunks"] += 1
-        c["bytes"] += len(data)
+        size = len(data)
+        c["bytes"] += size
+        if self._datagram and size >= 8 and not codec.buf_len():
+            # Fast path for the usual datagram holding exactly one whole frame: pymavlink's
+            # own MAVLink.decode (CRC check, unpack) without the byte-wise stream machinery.
+            magic = data[0]
+            if magic == 0xFD:
+                frame_size = data[1] + 12 + (13 if data[2] & 0x01 else 0)
+            elif magic == 0xFE:
+                frame_size = data[1] + 8
+            else:
+                frame_size = -1
+            if frame_size == size:
+                try:
+                    msg = codec.decode(bytearray(data))
+                except mavlink.MAVError as exc:
+                    msg = _BAD_DATA(data, exc.message)
+                self._handle(msg, recv_ns)
+                return
         messages = codec.parse_buffer(data)
         if self._datagram:
             if codec.buf_len():
@@ -494,18 +512,21 @@ class MavlinkLink:
         if not duplicate:
             self._last[name] = received
         for callback in self._subs_all:
-            self._call(callback, received)
+            try:
+                callback(received)
+            except Exception:  # noqa: BLE001 - bad subscribers are counted, not fatal
+                self._callback_failed(callback, received)
         typed = self._subs_by_type.get(name)
         if typed:
             for callback in typed:
-                self._call(callback, received)
+                try:
+                    callback(received)
+                except Exception:  # noqa: BLE001
+                    self._callback_failed(callback, received)
 
-    def _call(self, callback: Callable[[ReceivedMessage], None], received: ReceivedMessage) -> None:
-        try:
-            callback(received)
-        except Exception:  # noqa: BLE001 - bad subscribers are counted, not fatal
-            self._c["callback_errors"] += 1
-            _log.exception("subscriber %r failed on %s", callback, received.msg._type)
+    def _callback_failed(self, callback: Callable[[ReceivedMessage], None], received: ReceivedMessage) -> None:
+        self._c["callback_errors"] += 1
+        _log.exception("subscriber %r failed on %s", callback, received.msg._type)
 
     def _track_sequence(self, key: tuple[int, int], seq: int) -> bool:
         counters = self._sources.get(key)
