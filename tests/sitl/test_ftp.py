@@ -268,3 +268,19 @@ def test_client_recovers_from_lost_requests_and_answers(ftp_setup):
         assert ftp.crc32("/hapgs/lossy.bin") == ftp_crc32(data)
     # lost answers were re-sent from the server's memory of its last reply, not re-executed
     assert vehicle.core.ftp.counters["duplicates"] > 0
+
+
+def test_ftp_client_over_the_product_link(vehicle_factory):
+    """FtpClient over telemetry.link (the ground station's real MessageLink), not the test adapter."""
+    link_module = pytest.importorskip("telemetry.link")
+    vehicle = vehicle_factory("udpin:127.0.0.1:0", lockstep=True)
+    link = link_module.open_link(f"udpout:127.0.0.1:{vehicle.local_address[1]}", heartbeat=True)
+    try:
+        data = bytes(range(256)) * 20
+        with FtpClient(link, timeout_s=0.5) as ftp:
+            ftp.upload("/hapgs/via_link.bin", data)
+            assert ftp.download("/hapgs/via_link.bin") == data
+            assert ftp.crc32("/hapgs/via_link.bin") == ftp_crc32(data)
+            assert "via_link.bin" in {e.name for e in ftp.list_directory("/hapgs")}
+    finally:
+        link.close()
