@@ -2,15 +2,21 @@
 
 Public surface::
 
-    AircraftParams, default_params, TABLE6, CALIBRATION   (params)
-    linear_model, LinearModel, STATE_NAMES, INPUT_NAMES, OUTPUT_NAMES   (linear)
-    FlexibleHapSim                                        (sim, implements sim_bridge.api.Simulator)
-    RecoveryController                                    (recovery)
+    AircraftParams, default_params, TABLE6, CALIBRATION               (params)
+    linear_model, LinearModel, STATE_NAMES, INPUT_NAMES, OUTPUT_NAMES  (linear)
+    FlexibleHapSim            (sim: implements sim_bridge.api.Simulator)
+    RecoveryController        (recovery: wings level, trim speed, altitude hold)
 
-Errors: bad arguments raise ``ValueError`` with the field and the limit; no own error tree.
+Submodules: ``dynamics`` (equations of motion), ``sensors`` (channel map, sensor models),
+``loads`` (monitoring stations), ``turbulence`` (Dryden), ``linearise`` (numerical
+linearisation of the SITL). See ``docs/model.md``.
+
+Errors: no own error tree; bad arguments raise ``ValueError`` naming the field and the limit.
 """
 
+from .linear import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, LinearModel, linear_model
 from .params import CALIBRATION, TABLE6, AircraftParams, default_params
+from .recovery import RecoveryController
 from .sim import FlexibleHapSim
 
 __all__ = [
@@ -19,17 +25,10 @@ __all__ = [
     "TABLE6",
     "CALIBRATION",
     "FlexibleHapSim",
+    "linear_model",
+    "LinearModel",
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "OUTPUT_NAMES",
+    "RecoveryController",
 ]
-
-try:  # modules that land in later commits
-    from .linear import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, LinearModel, linear_model
-
-    __all__ += ["linear_model", "LinearModel", "STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES"]
-except ImportError:  # pragma: no cover
-    pass
-try:
-    from .recovery import RecoveryController
-
-    __all__ += ["RecoveryController"]
-except ImportError:  # pragma: no cover
-    pass
