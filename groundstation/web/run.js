@@ -129,7 +129,7 @@
   function renderEnvelope() {
     const env = hapgs.state.envelope;
     const status = env ? env.status : '?';
-    $('#env-status').textContent = status;
+    $('#env-status').textContent = status + (env && env.armed ? ' · armed: a violation aborts now' : '');
     $('#env-status').className = 'state env-' + status;
     const ttl = env ? env.time_to_limit_s : null;
     $('#ttl').textContent = ttl == null || ttl > 600 ? 'time to limit: — (not approaching a limit)'

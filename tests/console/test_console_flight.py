@@ -113,8 +113,13 @@ def test_approved_manoeuvre_is_flown_to_completion_from_the_console(page, consol
     start_when_checks_pass(page)
     assert wait_run_state(page, ("running", *TERMINAL), 10) in ("running", "completed")
     page.wait_for_function("document.querySelector('#vtas-strip').dataset.points > 20")
+    if page.inner_text("#run-state") == "running":
+        # While the manoeuvre runs the envelope watch is armed, and the console says so.
+        page.wait_for_function("document.querySelector('#env-status').textContent.includes('armed')"
+                               " || document.querySelector('#run-state').textContent !== 'running'")
     screenshot(page, "console")
     assert wait_run_state(page, TERMINAL, 40) == "completed"
+    page.wait_for_function("!document.querySelector('#env-status').textContent.includes('armed')")
     assert page.inner_text("#env-status") in ("ok", "warn")
     history = page.text_content("#run-history")
     for state in ("planned", "uploading", "verified", "armed", "running", "completed"):
