@@ -24,6 +24,10 @@ last probe packet, which is the packet the monitor decides on.
 Latency = kernel arrival of the ABORT at the vehicle - send time of the violating packet. It
 contains both loopback traversals, so it bounds the ground station's own latency from above.
 
+The script splits each latency at two points measured with the same clock in this process:
+the moment the link delivers the violating packet to its first subscriber, and the moment
+``on_abort`` runs.
+
 Baseline, same run and same telemetry load: the vehicle sends marker packets to a bare
 pymavlink responder in this process (one thread: ``recvfrom``, ``parse_buffer``, pack and send a
 COMMAND_LONG). Its latency is the floor of any Python/pymavlink ground station; the ratio
@@ -75,9 +79,9 @@ def vehicle_main(conn, load_factor: int, n_markers: int) -> None:
     conn.send(sock.getsockname())
     baseline_peer = tuple(conn.recv())
     lock = threading.Lock()
-    state = {"gcs": None, "mode": "trim", "ramp_t0": 0.0, "stop": False, "marker_send": {}}
+    state = {"gcs": None, "mode": "trim", "ramp_t0": 0.0, "stop": False, "marker_send": {}, "trial": -1}
     fhp_send: dict[int, int] = {}
-    aborts: list[int] = []
+    aborts: dict[int, tuple[int, int]] = {}  # trial -> (first ABORT arrival, its confirmation)
     marker_rtt: dict[int, int] = {}
 
     def send(msg, to=None) -> int:
@@ -106,11 +110,13 @@ def vehicle_main(conn, load_factor: int, n_markers: int) -> None:
                     with lock:
                         state["mode"] = "ramp"
                         state["ramp_t0"] = time.monotonic()
+                        state["trial"] = int(msg.param1)
                 elif msg.command == ABORT:
                     with lock:
-                        if state["mode"] == "ramp" and msg.confirmation == 0:
-                            aborts.append(arrival)
-                            state["mode"] = "trim"
+                        trial = state["trial"]
+                        if trial >= 0 and trial not in aborts:
+                            aborts[trial] = (arrival, int(msg.confirmation))
+                        state["mode"] = "trim"
                     send(mavlink.MAVLink_command_ack_message(ABORT, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 255, 190))
             if state["gcs"] is None and peer != baseline_peer:
                 state["gcs"] = peer
@@ -233,31 +239,32 @@ def main(argv: list[str] | None = None) -> int:
 
     link = open_link(f"udpout:{address[0]}:{address[1]}", heartbeat=True)
     link.wait_for("HEARTBEAT", timeout_s=10.0)
-    last_fhp = [0]
+    last_fhp = [0, 0]  # id of the last probe packet, time_ns its callback ran
 
     def note_fhp(received) -> None:
         if received.msg.array_id == 1:
+            last_fhp[1] = time.time_ns()
             last_fhp[0] = int(received.msg.data[57])
 
     link.subscribe(note_fhp, types=["DEBUG_FLOAT_ARRAY"])  # before the monitor: runs first
     client = VehicleClient(link)
-    triggers: list[int] = []
+    triggers: dict[int, tuple[int, int, int]] = {}  # trial -> (packet id, its callback time_ns, decision time_ns)
     reasons: list[str] = []
     fired = threading.Event()
+    current = [-1]
 
     def on_abort(status) -> None:
-        handle = client.send_abort(reason_code=20)
-        triggers.append(last_fhp[0])
+        decided_ns = time.time_ns()
+        client.send_abort(reason_code=20)
+        triggers[current[0]] = (last_fhp[0], last_fhp[1], decided_ns)
         reasons.append(status.abort_reason or "")
         fired.set()
-        del handle
 
     rules = EnvelopeRules()
     monitor = EnvelopeMonitor(link, rules, on_abort=on_abort)
     time.sleep(1.0)
     print(f"abort latency benchmark: {args.trials} trials, telemetry load factor {args.load_factor}", flush=True)
     parent.send("markers")
-    go = mavlink.MAVLink_command_long_message(1, 1, GO, 0, 0, 0, 0, 0, 0, 0, 0)
     missed = 0
     for trial in range(args.trials):
         # wait for trim to refill the trend window, then arm and start the ramp
@@ -269,8 +276,9 @@ def main(argv: list[str] | None = None) -> int:
                 break
             time.sleep(0.02)
         fired.clear()
+        current[0] = trial
         monitor.arm()
-        link.send(go)
+        link.send(mavlink.MAVLink_command_long_message(1, 1, GO, 0, trial, 0, 0, 0, 0, 0, 0))
         if not fired.wait(3.0):
             missed += 1
         monitor.disarm()
@@ -289,13 +297,26 @@ def main(argv: list[str] | None = None) -> int:
     link.close()
     baseline_sock.close()
 
-    latencies = [arrival - data["fhp_send"][packet] for arrival, packet in zip(data["aborts"], triggers)
-                 if packet in data["fhp_send"]]
+    latencies, deliver, decide, wire, resent = [], [], [], [], 0
+    for trial, (packet, delivered_ns, decided_ns) in sorted(triggers.items()):
+        if trial not in data["aborts"] or packet not in data["fhp_send"]:
+            continue
+        arrival, confirmation = data["aborts"][trial]
+        resent += confirmation > 0
+        sent_ns = data["fhp_send"][packet]
+        latencies.append(arrival - sent_ns)
+        deliver.append(delivered_ns - sent_ns)
+        decide.append(decided_ns - delivered_ns)
+        wire.append(arrival - decided_ns)
     result = {
         "method": "violating packet send (time.time_ns) -> kernel arrival of ABORT (SO_TIMESTAMPNS), loopback UDP",
         "telemetry_msgs_per_s": round(stats.packets / max(1e-9, data["ticks"] / 100.0), 1),
         "load_factor": args.load_factor,
         "hapgs": percentiles(latencies),
+        "packet_to_link_callback": percentiles(deliver),
+        "link_callback_to_decision": percentiles(decide),
+        "decision_to_abort_arrival": percentiles(wire),
+        "first_abort_lost_then_resent": resent,
         "baseline_bare_pymavlink": percentiles(data["baseline_ns"]),
         "missed_trials": missed,
         "example_reason": reasons[0] if reasons else None,
@@ -306,6 +327,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"telemetry into the ground station: {result['telemetry_msgs_per_s']:.0f} msg/s")
     print(f"hapgs abort path  (n={h['n']}): p50 {h['p50_ms']:.3f} ms  p90 {h['p90_ms']:.3f} ms  "
           f"p99 {h['p99_ms']:.3f} ms  max {h['max_ms']:.3f} ms")
+    for label, key in (("packet sent -> link callback (socket, reader, decoder threads)", "packet_to_link_callback"),
+                       ("link callback -> on_abort (subscribers, envelope watch)", "link_callback_to_decision"),
+                       ("on_abort -> ABORT arrival (send_abort, loopback)", "decision_to_abort_arrival")):
+        part = result[key]
+        print(f"  {label}: p50 {part['p50_ms']:.3f} ms  p99 {part['p99_ms']:.3f} ms  max {part['max_ms']:.3f} ms")
+    print(f"  first ABORT lost and resent: {resent}")
     print(f"bare pymavlink    (n={b['n']}): p50 {b['p50_ms']:.3f} ms  p90 {b['p90_ms']:.3f} ms  "
           f"p99 {b['p99_ms']:.3f} ms  max {b['max_ms']:.3f} ms")
     print(f"ratio hapgs/bare: p50 {result['ratio_p50']:.2f}x, p99 {result['ratio_p99']:.2f}x; "

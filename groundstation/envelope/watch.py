@@ -29,6 +29,7 @@ _QUANTITIES = ("v_tas_m_s", "phi_deg", "nz", "load_ratio")
 _MIN_FIT_SAMPLES = 3
 _MIN_SPAN_FRACTION = 0.4  # no slope until the samples span this fraction of the window
 _MIN_QUADRATIC_SAMPLES = 8
+_REBASE_S = 5.0  # recompute the running sums from scratch this often
 _QUADRATIC_SPAN_FRACTION = 0.8  # curvature only from a nearly full window
 
 
@@ -83,50 +84,81 @@ class Trend:
 class _History:
     """Samples of one quantity, with cached least-squares fits.
 
-    A line through the last ``window_s`` gives value and rate; a parabola through the last
-    ``curvature_window_s`` (longer, because curvature is much noisier than slope) gives the
-    prediction.
+    A line through the last ``window_s`` gives value and rate. Its sums are kept as running
+    sums (O(1) per sample, rebased every ``_REBASE_S`` to bound rounding), because this runs on
+    the receive thread for every envelope packet. A parabola through the last
+    ``curvature_window_s`` (longer: curvature is much noisier than slope) gives the prediction
+    when enabled.
     """
 
-    __slots__ = ("window_s", "curvature_window_s", "samples", "trend")
+    __slots__ = ("window_s", "curvature_window_s", "line", "samples", "trend",
+                 "_t_ref", "_s1", "_s2", "_sx", "_s1x")
 
     def __init__(self, window_s: float, curvature_window_s: float) -> None:
         self.window_s = window_s
         # 0 turns the parabola off (linear prediction only)
         self.curvature_window_s = max(window_s, curvature_window_s) if curvature_window_s > 0 else 0.0
+        self.line: deque[tuple[float, float]] = deque()
         self.samples: deque[tuple[float, float]] = deque()
         self.trend: Trend | None = None
+        self._t_ref = 0.0
+        self._s1 = self._s2 = self._sx = self._s1x = 0.0
 
     @property
     def last_t_s(self) -> float | None:
-        return self.samples[-1][0] if self.samples else None
+        return self.line[-1][0] if self.line else None
+
+    def _rebase(self, t_ref: float) -> None:
+        self._t_ref = t_ref
+        self._s1 = self._s2 = self._sx = self._s1x = 0.0
+        for t, x in self.line:
+            dt = t - t_ref
+            self._s1 += dt
+            self._s2 += dt * dt
+            self._sx += x
+            self._s1x += dt * x
 
     def add(self, t_s: float, value: float) -> Trend:
-        self.samples.append((t_s, value))
-        oldest = t_s - max(self.window_s, self.curvature_window_s)
-        while self.samples[0][0] < oldest:
-            self.samples.popleft()
+        line = self.line
+        if not line or t_s - self._t_ref > _REBASE_S:
+            line.append((t_s, value))
+            while line[0][0] < t_s - self.window_s:
+                line.popleft()
+            self._rebase(line[0][0])
+        else:
+            line.append((t_s, value))
+            dt = t_s - self._t_ref
+            self._s1 += dt
+            self._s2 += dt * dt
+            self._sx += value
+            self._s1x += dt * value
+            oldest = t_s - self.window_s
+            while line[0][0] < oldest:
+                t, x = line.popleft()
+                dt = t - self._t_ref
+                self._s1 -= dt
+                self._s2 -= dt * dt
+                self._sx -= x
+                self._s1x -= dt * x
+        if self.curvature_window_s > 0:
+            self.samples.append((t_s, value))
+            oldest = t_s - self.curvature_window_s
+            while self.samples[0][0] < oldest:
+                self.samples.popleft()
         self.trend = self._fit(t_s)
         return self.trend
 
     def _fit(self, t_now: float) -> Trend:
-        # Centre time on the newest sample so large monotonic clocks keep full precision.
-        line_from = t_now - self.window_s
-        n = 0
-        s1 = sx = s2 = s1x = 0.0
-        first_t = t_now
-        for t, x in reversed(self.samples):
-            if t < line_from:
-                break
-            dt = t - t_now
-            n += 1
-            s1 += dt
-            sx += x
-            s2 += dt * dt
-            s1x += dt * x
-            first_t = t
-        if n < _MIN_FIT_SAMPLES or t_now - first_t < _MIN_SPAN_FRACTION * self.window_s:
+        line = self.line
+        n = len(line)
+        sx = self._sx
+        if n < _MIN_FIT_SAMPLES or t_now - line[0][0] < _MIN_SPAN_FRACTION * self.window_s:
             return Trend(t_now, sx / n, None, n)
+        # shift the sums from t_ref to dt = 0 at the newest sample
+        c = t_now - self._t_ref
+        s1 = self._s1 - n * c
+        s2 = self._s2 - 2.0 * c * self._s1 + n * c * c
+        s1x = self._s1x - c * sx
         denom = n * s2 - s1 * s1
         if denom <= 1e-12:
             return Trend(t_now, sx / n, None, n)
