@@ -21,7 +21,7 @@ from sim_bridge.autopilot.framing import pack_frame
 from sim_bridge.autopilot.ftp_server import FtpServer
 from sim_bridge.autopilot.messages import TelemetryBuilder, channel_map_json
 from sim_bridge.autopilot.params import ParameterError, ParameterTable
-from sim_bridge.autopilot.player import AbortReason, FlightMode, Player, PlayerState
+from sim_bridge.autopilot.player import AbortReason, Player, PlayerState
 from sim_bridge.autopilot.vfs import VirtualFilesystem
 from telemetry.ftp import FtpPayload
 from telemetry.mavlink import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, mavlink, new_codec
