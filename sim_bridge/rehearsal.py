@@ -86,21 +86,35 @@ class RehearsalResult:
     stalled: np.ndarray
 
 
-def peaks_of(result: RehearsalResult, *, alpha_trim_deg: float, theta_trim_deg: float) -> dict[str, float]:
-    """Compute the peak dictionary of a result (see the module docstring for conventions)."""
+def peaks_of(
+    *,
+    v_tas_m_s: np.ndarray,
+    alpha_deg: np.ndarray,
+    beta_deg: np.ndarray,
+    p_deg_s: np.ndarray,
+    q_deg_s: np.ndarray,
+    r_deg_s: np.ndarray,
+    phi_deg: np.ndarray,
+    theta_deg: np.ndarray,
+    nz: np.ndarray,
+    load_ratio_max: np.ndarray,
+    alpha_trim_deg: float,
+    theta_trim_deg: float,
+) -> dict[str, float]:
+    """The peak dictionary (keys :data:`PEAK_KEYS`) of time histories (conventions above)."""
     return {
-        "v_tas_min_m_s": float(result.v_tas_m_s.min()),
-        "v_tas_max_m_s": float(result.v_tas_m_s.max()),
-        "alpha_max_deg": float(np.abs(result.alpha_deg - alpha_trim_deg).max()),
-        "beta_max_deg": float(np.abs(result.beta_deg).max()),
-        "p_max_deg_s": float(np.abs(result.p_deg_s).max()),
-        "q_max_deg_s": float(np.abs(result.q_deg_s).max()),
-        "r_max_deg_s": float(np.abs(result.r_deg_s).max()),
-        "phi_max_deg": float(np.abs(result.phi_deg).max()),
-        "theta_max_deg": float(np.abs(result.theta_deg - theta_trim_deg).max()),
-        "nz_min": float(result.nz.min()),
-        "nz_max": float(result.nz.max()),
-        "load_ratio_max": float(result.load_ratio_max.max()),
+        "v_tas_min_m_s": float(v_tas_m_s.min()),
+        "v_tas_max_m_s": float(v_tas_m_s.max()),
+        "alpha_max_deg": float(np.abs(alpha_deg - alpha_trim_deg).max()),
+        "beta_max_deg": float(np.abs(beta_deg).max()),
+        "p_max_deg_s": float(np.abs(p_deg_s).max()),
+        "q_max_deg_s": float(np.abs(q_deg_s).max()),
+        "r_max_deg_s": float(np.abs(r_deg_s).max()),
+        "phi_max_deg": float(np.abs(phi_deg).max()),
+        "theta_max_deg": float(np.abs(theta_deg - theta_trim_deg).max()),
+        "nz_min": float(nz.min()),
+        "nz_max": float(nz.max()),
+        "load_ratio_max": float(load_ratio_max.max()),
     }
 
 
@@ -173,28 +187,29 @@ def rehearse(
         stalled[i] = state.stalled
     deg = np.degrees
     alpha_trim = sim.params.alpha_trim_deg
-    result = RehearsalResult(
+    series = {
+        "v_tas_m_s": hist[:, 1].copy(),
+        "alpha_deg": deg(hist[:, 2]),
+        "beta_deg": deg(hist[:, 3]),
+        "p_deg_s": deg(hist[:, 4]),
+        "q_deg_s": deg(hist[:, 5]),
+        "r_deg_s": deg(hist[:, 6]),
+        "phi_deg": deg(hist[:, 7]),
+        "theta_deg": deg(hist[:, 8]),
+        "nz": hist[:, 11].copy(),
+        "load_ratio_max": hist[:, 15].copy(),
+    }
+    peaks = peaks_of(**series, alpha_trim_deg=alpha_trim, theta_trim_deg=alpha_trim)
+    return RehearsalResult(
         manoeuvre_id=str(getattr(table, "manoeuvre_id", "") or ""),
         rate_hz=rate_hz,
         input_samples=n_in,
-        peaks=MappingProxyType({}),
+        peaks=MappingProxyType(peaks),
         t_s=hist[:, 0].copy(),
-        v_tas_m_s=hist[:, 1].copy(),
-        alpha_deg=deg(hist[:, 2]),
-        beta_deg=deg(hist[:, 3]),
-        p_deg_s=deg(hist[:, 4]),
-        q_deg_s=deg(hist[:, 5]),
-        r_deg_s=deg(hist[:, 6]),
-        phi_deg=deg(hist[:, 7]),
-        theta_deg=deg(hist[:, 8]),
         psi_deg=deg(hist[:, 9]),
         alt_m=hist[:, 10].copy(),
-        nz=hist[:, 11].copy(),
         eta=hist[:, 12:15].copy(),
-        load_ratio_max=hist[:, 15].copy(),
         surfaces_deg=hist[:, 16:19].copy(),
         stalled=stalled,
+        **series,
     )
-    peaks = peaks_of(result, alpha_trim_deg=alpha_trim, theta_trim_deg=alpha_trim)
-    object.__setattr__(result, "peaks", MappingProxyType(peaks))
-    return result

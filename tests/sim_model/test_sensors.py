@@ -115,7 +115,8 @@ def test_roll_shows_antisymmetric_tip_accelerations():
     for _ in range(20):
         sim.step(SurfaceCommand(aileron_deg=10.0))
     s = sim.sensors()
-    # roll acceleration to the left: left tip up (z more negative), right tip down
+    # roll acceleration to the left (ṗ < 0): the left tip accelerates down, so its specific
+    # force z is less negative than the right tip's
     assert s["struct.acc_wing_left_tip_z"] > s["struct.acc_wing_right_tip_z"]
 
 
