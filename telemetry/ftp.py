@@ -25,6 +25,7 @@ import enum
 import errno as errno_module
 import logging
 import queue
+import random
 import struct
 import threading
 import time
@@ -245,7 +246,9 @@ class FtpClient:
         self.timeout_s = timeout_s
         self.retries = retries
         self.burst = burst
-        self._seq = 0
+        # a fresh random start: a server that spots retries by sequence number alone (PX4) must
+        # not mistake this client's first request for a retry of another client's last one
+        self._seq = random.randrange(0x10000)
         self._replies: queue.Queue[FtpPayload] = queue.Queue()
         self._lock = threading.Lock()
         self._unsubscribe = link.subscribe(self._on_message, types=["FILE_TRANSFER_PROTOCOL"])

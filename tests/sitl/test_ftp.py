@@ -284,3 +284,13 @@ def test_ftp_client_over_the_product_link(vehicle_factory):
             assert "via_link.bin" in {e.name for e in ftp.list_directory("/hapgs")}
     finally:
         link.close()
+
+
+def test_sequence_number_wraps_around(ftp_setup):
+    vehicle, _gcs, ftp = ftp_setup
+    ftp._seq = 0xFFF8  # noqa: SLF001 - start just below the 16-bit wrap
+    data = bytes(range(200)) * 30  # 26 WriteFile requests: crosses 0xFFFF -> 0
+    ftp.upload("/hapgs/wrap.bin", data)
+    assert ftp.download("/hapgs/wrap.bin") == data
+    assert ftp._seq < 0x100  # noqa: SLF001
+    assert vehicle.core.vfs.read("/hapgs/wrap.bin") == data
