@@ -104,6 +104,9 @@ def test_short_period_overcritically_damped_two_real_roots(column):
     fast = ev[np.abs(ev) > 3.0]
     assert len(fast) == 2
     assert np.all(np.abs(fast.imag) < 1e-9) and np.all(fast.real < 0)
+    # with the flexible modes coupled in, the full 14-state A keeps them real as well
+    full = np.linalg.eigvals(linear_model(column).A)
+    assert np.sum((np.abs(full.imag) < 1e-9) & (full.real < -3.0)) >= 3  # roll + 2 short period
     slow = ev[np.abs(ev) <= 3.0]  # the phugoid: oscillatory, comparatively strongly damped
     assert np.all(np.abs(slow.imag) > 0.1)
     assert -slow[0].real / abs(slow[0]) > 0.15
@@ -117,6 +120,11 @@ def test_dutch_roll_strongly_damped():
     assert len(dutch) == 2
     zeta = -dutch[0].real / abs(dutch[0])
     assert zeta > 0.4  # barely oscillates: overshoot exp(-πζ/√(1-ζ²)) < 25 %
+    # the Table 6 columns themselves fix this damping (β̇/β + ṙ/r): both give ζ > 0.4 too
+    for column in ("linear", "estimated"):
+        ev = np.linalg.eigvals(linear_model(column).A[np.ix_(lat, lat)])
+        dutch = ev[np.abs(ev.imag) > 1e-6]
+        assert -dutch[0].real / abs(dutch[0]) > 0.4
 
 
 def test_table5_loads_stay_within_half_the_target_and_rudder_doublets_are_critical(
