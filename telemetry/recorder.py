@@ -286,7 +286,7 @@ class McapRecorder:
         if typed is None:
             return
         channel_id, codec = typed
-        writer.add_message(channel_id, t, codec.encode(msg, mav_sysid=header.srcSystem, mav_compid=header.srcComponent, mav_seq=header.seq), t, header.seq)
+        writer.add_message(channel_id, t, codec.encode_mavlink(msg, header.srcSystem, header.srcComponent, header.seq), t, header.seq)
         self._counts["typed"] += 1
         if name == "DEBUG_FLOAT_ARRAY" and self._channel_map is not None:
             self._write_array(msg, received)

@@ -28,6 +28,7 @@ Example
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -37,12 +38,69 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, ti
 __all__ = ["ProtoCodec", "mavlink_codec", "array_codec", "event_codec", "LOG_LEVELS", "field_name"]
 
 _F = descriptor_pb2.FieldDescriptorProto
+# Fixed-width protobuf types throughout, so a message encodes with one struct.pack (see _FastEncoder).
 _SCALARS = {
-    "float": _F.TYPE_FLOAT, "double": _F.TYPE_DOUBLE,
-    "int8_t": _F.TYPE_INT32, "int16_t": _F.TYPE_INT32, "int32_t": _F.TYPE_INT32, "int64_t": _F.TYPE_INT64,
-    "uint8_t": _F.TYPE_UINT32, "uint16_t": _F.TYPE_UINT32, "uint32_t": _F.TYPE_UINT32, "uint64_t": _F.TYPE_UINT64,
-    "uint8_t_mavlink_version": _F.TYPE_UINT32, "char": _F.TYPE_STRING,
+    "float": (_F.TYPE_FLOAT, "f", 5), "double": (_F.TYPE_DOUBLE, "d", 1),
+    "int8_t": (_F.TYPE_SFIXED32, "i", 5), "int16_t": (_F.TYPE_SFIXED32, "i", 5), "int32_t": (_F.TYPE_SFIXED32, "i", 5),
+    "int64_t": (_F.TYPE_SFIXED64, "q", 1),
+    "uint8_t": (_F.TYPE_FIXED32, "I", 5), "uint16_t": (_F.TYPE_FIXED32, "I", 5), "uint32_t": (_F.TYPE_FIXED32, "I", 5),
+    "uint64_t": (_F.TYPE_FIXED64, "Q", 1), "uint8_t_mavlink_version": (_F.TYPE_FIXED32, "I", 5),
 }
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+class _FastEncoder:
+    """Protobuf wire bytes for one pymavlink message type without building a message object.
+
+    Scalars (all fixed width) go into one ``struct.pack`` with their tags interleaved; packed
+    numeric arrays have a constant header; strings and byte arrays are length-delimited.
+    """
+
+    def __init__(self, scalars: list[tuple[int, str, int, str]], arrays: list[tuple[int, str, str, int]],
+                 blobs: list[tuple[int, str, str]], *, extra_count: int = 0) -> None:
+        fmt = "<"
+        template: list[object] = []
+        # the last ``extra_count`` scalars are not message attributes: encode() gets them as ``extra``
+        self._scalar_attrs = tuple(attr for _n, attr, _w, _c in scalars[:len(scalars) - extra_count])
+        for number, _attr, wire, code in scalars:
+            tag = _varint(number << 3 | wire)
+            fmt += f"{len(tag)}s{code}"
+            template += [tag, 0]
+        self._template = template
+        self._struct = struct.Struct(fmt)
+        self._arrays = tuple((attr, _varint(number << 3 | 2) + _varint(length * struct.calcsize(code)), struct.Struct(f"<{length}{code}"), length)
+                             for number, attr, code, length in arrays)
+        self._blobs = tuple((attr, _varint(number << 3 | 2), kind) for number, attr, kind in blobs)
+
+    def encode(self, msg: Any, extra: tuple[int, ...]) -> bytes:
+        args = list(self._template)
+        args[1::2] = [getattr(msg, a) for a in self._scalar_attrs] + list(extra)
+        out = self._struct.pack(*args)
+        for attr, head, packer, length in self._arrays:
+            values = getattr(msg, attr)
+            if len(values) != length:
+                values = (list(values) + [0] * length)[:length]
+            out += head + packer.pack(*values)
+        for attr, tag, kind in self._blobs:
+            value = getattr(msg, attr)
+            if kind == "s":
+                data = value.encode("utf-8", "replace") if isinstance(value, str) else bytes(value)
+            else:
+                data = bytes(value)
+            if data:
+                out += tag + _varint(len(data)) + data
+        return out
 LOG_LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
 
@@ -55,6 +113,13 @@ class ProtoCodec:
     message_class: Any
     fields: tuple[tuple[str, str], ...]  # (protobuf field, source attribute)
     kinds: tuple[str, ...] = ()  # per field: "n" number, "s" string, "b" bytes, "r" repeated
+    fast: _FastEncoder | None = None
+
+    def encode_mavlink(self, msg: Any, sysid: int, compid: int, seq: int) -> bytes:
+        """Serialize a pymavlink message with its header ids (the recorder's hot path)."""
+        if self.fast is not None:
+            return self.fast.encode(msg, (sysid, compid, seq))
+        return self.encode(msg, mav_sysid=sysid, mav_compid=compid, mav_seq=seq)
 
     def encode(self, msg: Any, **extra: Any) -> bytes:
         """Serialize a pymavlink message (its attributes) plus ``extra`` fields."""
@@ -109,26 +174,37 @@ def mavlink_codec(message_class: Any) -> ProtoCodec:
     fp = descriptor_pb2.FileDescriptorProto(name=f"hapgs/mavlink/{name}.proto", package="hapgs.mavlink", syntax="proto3")
     mp = fp.message_type.add(name=name)
     fields, kinds = [], []
+    scalars: list[tuple[int, str, int, str]] = []
+    arrays: list[tuple[int, str, str, int]] = []
+    blobs: list[tuple[int, str, str]] = []
     for number, (fname, ftype) in enumerate(zip(message_class.fieldnames, message_class.fieldtypes), start=1):
         length = lengths.get(fname, 0)
         pname = field_name(fname)
         if ftype == "char":
             mp.field.add(name=pname, number=number, type=_F.TYPE_STRING, label=_F.LABEL_OPTIONAL)
             kinds.append("s")
+            blobs.append((number, fname, "s"))
         elif length and ftype == "uint8_t":
             mp.field.add(name=pname, number=number, type=_F.TYPE_BYTES, label=_F.LABEL_OPTIONAL)
             kinds.append("b")
+            blobs.append((number, fname, "b"))
         elif length:
-            mp.field.add(name=pname, number=number, type=_SCALARS[ftype], label=_F.LABEL_REPEATED)
+            ptype, code, _wire = _SCALARS[ftype]
+            mp.field.add(name=pname, number=number, type=ptype, label=_F.LABEL_REPEATED)
             kinds.append("r")
+            arrays.append((number, fname, code, length))
         else:
-            mp.field.add(name=pname, number=number, type=_SCALARS.get(ftype, _F.TYPE_DOUBLE), label=_F.LABEL_OPTIONAL)
+            ptype, code, wire = _SCALARS.get(ftype, _SCALARS["double"])
+            mp.field.add(name=pname, number=number, type=ptype, label=_F.LABEL_OPTIONAL)
             kinds.append("n")
+            scalars.append((number, fname, wire, code))
         fields.append((pname, fname))
     for number, extra in ((100, "mav_sysid"), (101, "mav_compid"), (102, "mav_seq")):
-        mp.field.add(name=extra, number=number, type=_F.TYPE_UINT32, label=_F.LABEL_OPTIONAL)
+        mp.field.add(name=extra, number=number, type=_F.TYPE_FIXED32, label=_F.LABEL_OPTIONAL)
+        scalars.append((number, extra, 5, "I"))
     data, cls = _build(fp, f"hapgs.mavlink.{name}")
-    return ProtoCodec(f"hapgs.mavlink.{name}", data, cls, tuple(fields), tuple(kinds))
+    fast = _FastEncoder(scalars, arrays, blobs, extra_count=3)
+    return ProtoCodec(f"hapgs.mavlink.{name}", data, cls, tuple(fields), tuple(kinds), fast)
 
 
 def array_codec(array_name: str, channels: Sequence[str]) -> ProtoCodec:
