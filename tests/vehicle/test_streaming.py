@@ -153,3 +153,33 @@ def test_cli_stream_dry_run(tmp_path, capsys):
     assert main(["stream", "stab-doublet-down", "--mavlink", "udpout:127.0.0.1:9", "--rc-map", str(path),
                  "--dry-run"]) == 2
     assert "is not JSON" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(30)
+def test_cli_stream_flies_against_a_player_less_autopilot(peer, tmp_path, capsys):
+    path = tmp_path / "rc.json"
+    path.write_text(json.dumps(RC_MAP))
+    code = main(["stream", "rud-doublet-short-left", "--mavlink", f"udpout:{peer.address[0]}:{peer.address[1]}",
+                 "--rc-map", str(path)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    for check in ("link", "mode", "v_tas_band", "v_tas_steady", "wings_level", "no_alert"):
+        assert f"check {check}: ok" in out
+    assert "stream completed;" in out
+    frames = peer.of_type("RC_CHANNELS_OVERRIDE")
+    plan = plan_stream(load_approved_table("rud-doublet-short-left"), StreamMap.from_dict(RC_MAP))
+    rudder = [m.chan10_raw for _, m in frames]
+    assert max(r for r in rudder if r < 65534) == plan.outputs[:, 2].max() and rudder[-1] == 65534
+
+
+@pytest.mark.timeout(30)
+def test_cli_stream_refuses_when_prestart_checks_fail(peer, tmp_path, capsys):
+    peer.v_tas_of_t = lambda t: 8.5  # below V_O,min: no start
+    path = tmp_path / "rc.json"
+    path.write_text(json.dumps(RC_MAP))
+    code = main(["stream", "rud-doublet-short-left", "--mavlink", f"udpout:{peer.address[0]}:{peer.address[1]}",
+                 "--rc-map", str(path)])
+    captured = capsys.readouterr()
+    assert code == 1 and "check v_tas_band: FAILED (V_TAS 8.50 m/s, band 9.1 .. 11.0 m/s)" in captured.out
+    assert "pre-start checks failed, nothing streamed" in captured.err
+    assert peer.of_type("RC_CHANNELS_OVERRIDE") == []
