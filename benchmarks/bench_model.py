@@ -29,13 +29,15 @@ def _commands(n: int) -> list[SurfaceCommand]:
             for i in range(n)]
 
 
-def _time(fn) -> float:
-    samples = []
+def _time(fn) -> tuple[float, float]:
+    """Median wall time and median CPU time of ``RUNS`` calls (s)."""
+    wall, cpu = [], []
     for _ in range(RUNS):
-        t0 = time.perf_counter_ns()
+        t0, c0 = time.perf_counter_ns(), time.process_time_ns()
         fn()
-        samples.append((time.perf_counter_ns() - t0) * 1e-9)
-    return statistics.median(samples)
+        wall.append((time.perf_counter_ns() - t0) * 1e-9)
+        cpu.append((time.process_time_ns() - c0) * 1e-9)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def main() -> int:
@@ -57,14 +59,15 @@ def main() -> int:
             for c in cmds:
                 step(c)
 
-    t_base = _time(baseline)
-    print(f"model steps per second (median of {RUNS} runs of {N_STEPS} steps, dt = 10 ms)")
+    t_base, _ = _time(baseline)
+    print(f"model steps per second (median of {RUNS} runs of {N_STEPS} steps, dt = 10 ms);")
+    print("per CPU-second too, which a shared machine disturbs less than wall time")
     for label, turb, sens in (("calm air", False, False), ("turbulence", True, False),
                               ("calm air + sensors()", False, True)):
-        t = _time(lambda: run(turb, sens))
+        t, cpu = _time(lambda: run(turb, sens))
         rate = N_STEPS / t
-        print(f"  {label:22s} {rate:10.0f} steps/s   lockstep speed-up {rate * 0.01:7.0f}x real time"
-              f"   ({t / t_base:5.1f}x the bare command loop)")
+        print(f"  {label:22s} {rate:8.0f} steps/s wall, {N_STEPS / cpu:8.0f} per CPU-s;"
+              f" lockstep {rate * 0.01:5.0f}x real time; {t / t_base:5.1f}x the bare command loop")
     return 0
 
 
