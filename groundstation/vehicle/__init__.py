@@ -14,10 +14,8 @@ See docs/protocol.md for the MAVLink contract and docs/envelope.md for the abort
 """
 
 from .checks import CheckResult, failed_checks, prestart_checks
-from .client import (
-    CMD_ABORT, CMD_ARM, CMD_START, CMD_VERIFY, MODE_NAMES, PLAYER_STATES, AbortHandle, UploadReport,
-    VehicleClient, VehicleSnapshot, ftp_crc32_variants,
-)
+from .client import CMD_ABORT, CMD_ARM, CMD_START, CMD_VERIFY, AbortHandle, VehicleClient
+from .reports import MODE_NAMES, PLAYER_STATES, UploadReport, VehicleSnapshot, ftp_crc32_variants
 from .errors import REASON_TEXT, CommandRefused, LinkLost, TableFileError, VehicleError
 from .table_file import TableFileInfo, content_hash_words, default_remote_path, inspect_table_file
 
