@@ -51,7 +51,8 @@ class EnvelopeWatch:
     >>> status = watch.update(EnvelopeSample(t_s=0.0, v_tas_m_s=10.0, phi_deg=0.0))
     >>> status.abort, round(status.margins["v_o_min"], 2)
     (False, 0.9)
-    >>> watch.update(EnvelopeSample(t_s=0.01, v_tas_m_s=7.2)).abort_reason
+    >>> near_stall = EnvelopeWatch(EnvelopeRules())
+    >>> near_stall.update(EnvelopeSample(t_s=0.0, v_tas_m_s=7.2)).abort_reason
     'V_TAS 7.20 m/s within 1.00 m/s of V_S 6.50 m/s'
     """
 

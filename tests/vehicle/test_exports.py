@@ -31,3 +31,15 @@ def test_interface_names():
     assert issubclass(envelope.EnvelopeRuleError, ValueError)
     for name in ("upload_table", "verify", "arm", "disarm", "start", "abort", "send_abort", "snapshot", "close"):
         assert callable(getattr(vehicle.VehicleClient, name))
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    import groundstation.envelope.watch
+    import groundstation.vehicle.reports
+    import groundstation.vehicle.table_file
+
+    for module in (groundstation.envelope.watch, groundstation.vehicle.reports, groundstation.vehicle.table_file):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__
