@@ -8,6 +8,7 @@ instead of running twice, so a lost ack cannot turn a START into "already runnin
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from typing import TYPE_CHECKING, Any
@@ -106,7 +107,10 @@ class CommandHandler:
             finally:
                 v.report_player()  # the new state goes out before the ack
         elif command == CMD_ABORT:
-            v.abort(AbortReason.GROUND_COMMAND)
+            was_active = v.abort(AbortReason.GROUND_COMMAND)
+            code = int(p[0]) if math.isfinite(p[0]) else 0  # never let a bad p1 refuse an abort
+            v.status_text(f"ground abort (code {code}){'' if was_active else ', nothing running'}",
+                          severity="warning")
         else:
             raise _Ack(mavlink.MAV_RESULT_UNSUPPORTED, Reason.UNKNOWN_COMMAND)
 

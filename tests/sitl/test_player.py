@@ -94,6 +94,7 @@ def test_abort_returns_surfaces_to_trim_at_rate_limit(player_setup):
     assert abs(commanded_at_abort) > 1.0
     ack = gcs.command(CMD_ABORT, 7)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.wait_for("STATUSTEXT", lambda m: "ground abort (code 7)" in m.text)
     assert vehicle.core.player.mode == FlightMode.RECOVER
     vehicle.run_for(2.0)
     _settle(gcs, vehicle)
@@ -112,8 +113,9 @@ def test_abort_returns_surfaces_to_trim_at_rate_limit(player_setup):
     # the recovery autopilot keeps the aircraft flying near trim after the abort
     assert abs(vehicle.core.aircraft.phi_rad) < np.radians(10)
     assert 8.0 < vehicle.core.aircraft.v_tas_m_s < 12.0
-    # abort is always accepted, even with nothing running
+    # abort is always accepted, even with nothing running or a nonsense reason code
     assert gcs.command(CMD_ABORT).result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.command(CMD_ABORT, float("nan")).result == mavlink.MAV_RESULT_ACCEPTED
     # after an abort the table must be verified again before arming
     assert gcs.command(CMD_ARM, 1).result_param2 == 10
 
