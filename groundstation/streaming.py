@@ -301,6 +301,16 @@ class StreamingSession:
         self.monitor = factory(link, rules, on_abort=self._on_envelope_abort, on_status=on_status,
                                target_system=target_system)
 
+    def close(self) -> None:
+        """Stop watching (``run`` does this itself when it ends)."""
+        self.monitor.close()
+
+    def __enter__(self) -> "StreamingSession":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _on_envelope_abort(self, status: EnvelopeStatus) -> None:
         self.abort(f"envelope: {status.abort_reason}")
 

@@ -186,7 +186,9 @@ class EnvelopeMonitor:
         return self._watch
 
     def close(self) -> None:
-        """Unsubscribe and stop the timer thread."""
+        """Unsubscribe and stop the timer thread (idempotent)."""
+        if self._closed.is_set():
+            return
         self._closed.set()
         try:
             self._unsubscribe()
