@@ -55,6 +55,7 @@ __all__ = ["FastMcapWriter", "MCAP_MAGIC"]
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")
+_NO_START = (1 << 64) - 1
 
 
 class FastMcapWriter:
@@ -77,7 +78,7 @@ class FastMcapWriter:
         self._offset = 0
         self._chunk = bytearray()
         self._indexes: dict[int, array] = {}
-        self._chunk_start = 0
+        self._chunk_start = _NO_START
         self._chunk_end = 0
         self._chunk_messages = 0
         self._schemas: dict[int, Schema] = {}
@@ -126,22 +127,17 @@ class FastMcapWriter:
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         """Append one message to the open chunk (closes the chunk when it is full)."""
         chunk = self._chunk
-        index = self._indexes.get(channel_id)
-        if index is None:
+        try:
+            index = self._indexes[channel_id]
+        except KeyError:
             index = self._indexes[channel_id] = array("Q")
-        index.append(log_time)
-        index.append(len(chunk))
+        index.extend((log_time, len(chunk)))
         chunk += _MESSAGE.pack(5, 22 + len(data), channel_id, sequence & 0xFFFFFFFF, log_time, publish_time)
         chunk += data
-        if self._chunk_messages:
-            if log_time < self._chunk_start:
-                self._chunk_start = log_time
-            elif log_time > self._chunk_end:
-                self._chunk_end = log_time
-        else:
-            self._chunk_start = self._chunk_end = log_time
-        self._chunk_messages += 1
-        self._counts[channel_id] += 1
+        if log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
         if len(chunk) > self._chunk_size:
             self._finalize_chunk()
 
@@ -165,8 +161,13 @@ class FastMcapWriter:
         self._stream.flush()
 
     def _finalize_chunk(self) -> None:
-        if not self._chunk_messages and not self._chunk:
+        if not self._chunk:
             return
+        self._chunk_messages = sum(len(pairs) // 2 for pairs in self._indexes.values())
+        for channel_id, pairs in self._indexes.items():
+            self._counts[channel_id] += len(pairs) // 2
+        if not self._chunk_messages:  # schemas/channels only
+            self._chunk_start = self._chunk_end = 0
         records = bytes(self._chunk)
         compressed = self._zstd.compress(records)
         chunk = Chunk(compression="zstd", data=compressed, message_start_time=self._chunk_start,
@@ -200,6 +201,7 @@ class FastMcapWriter:
         self._chunk = bytearray()
         self._indexes = {}
         self._chunk_messages = 0
+        self._chunk_start, self._chunk_end = _NO_START, 0
 
     def finish(self) -> None:
         """Close the last chunk and write the data end, summary, summary offsets and footer."""

@@ -147,8 +147,9 @@ def test_serial_link_over_a_pty():
     link = open_link(f"serial:{os.ttyname(slave)}:115200")
     try:
         codec = new_codec(1, 1)
-        os.write(master, bytes(attitude(5).pack(codec)))
-        assert link.wait_for("ATTITUDE", timeout_s=2.0).msg.time_boot_ms == 5
+        with link.expect("ATTITUDE") as pending:
+            os.write(master, bytes(attitude(5).pack(codec)))
+        assert pending.result(timeout_s=2.0).msg.time_boot_ms == 5
         link.send(mavlink.MAVLink_ping_message(1, 2, 0, 0))
         time.sleep(0.1)
         assert new_codec(1, 1).parse_buffer(os.read(master, 100))[0].get_type() == "PING"
