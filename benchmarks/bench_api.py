@@ -4,7 +4,7 @@ Runs the real service (uvicorn, loopback, SQLite in a temporary directory, no ve
 background thread of this process and drives it with httpx / websockets clients from a
 separate process (so client and server do not share a GIL).
 
-- REST: ``--clients`` concurrent clients, each looping over a mix of authenticated reads
+- REST: ``--clients`` concurrent keep-alive connections, each looping over a mix of authenticated reads
   (catalogue, card, runs, audit) and state-changing posts (abort: audited, SQLite write). The
   baseline is ``GET /api/v1/health`` (no auth, no database) measured the same way in the same
   run, so the ratio shows the cost of auth + SQLite + serialisation.
@@ -20,6 +20,7 @@ import argparse
 import asyncio
 import json
 import multiprocessing
+import os
 import statistics
 import sys
 import tempfile
@@ -29,7 +30,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import httpx  # noqa: E402
 import uvicorn  # noqa: E402
 import websockets  # noqa: E402
 
@@ -75,21 +75,63 @@ def rest_load_process(base: str, token: str, clients: int, requests: int, paths:
     return latencies, time.perf_counter() - t0
 
 
-async def rest_load(base: str, token: str, *, clients: int, requests: int, paths: list[tuple[str, str]]) -> list[float]:
-    latencies: list[float] = []
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=base, headers={"Authorization": f"Bearer {token}"}, limits=limits,
-                                 timeout=30.0) as client:
-        async def worker(k: int) -> None:
-            for i in range(requests):
-                method, path = paths[(k + i) % len(paths)]
-                t0 = time.perf_counter()
-                r = await (client.get(path) if method == "GET" else client.post(path, json={"reason": "bench"}))
-                latencies.append(time.perf_counter() - t0)
-                if r.status_code >= 400:
-                    raise RuntimeError(f"{method} {path}: {r.status_code} {r.text}")
+class RawHttp:
+    """A minimal HTTP/1.1 keep-alive client on asyncio streams (little client CPU per request,
+    so the numbers measure the service rather than the load generator)."""
 
-        await asyncio.gather(*(worker(k) for k in range(clients)))
+    def __init__(self, host: str, port: int, token: str) -> None:
+        self.host, self.port, self.token = host, port, token
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def connect(self) -> None:
+        self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+
+    async def request(self, method: str, path: str, body: bytes = b"") -> int:
+        assert self.reader is not None and self.writer is not None
+        head = (f"{method} {path} HTTP/1.1\r\nHost: {self.host}\r\nAuthorization: Bearer {self.token}\r\n"
+                f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n")
+        self.writer.write(head.encode() + body)
+        status_line = await self.reader.readline()
+        length = 0
+        while True:
+            line = await self.reader.readline()
+            if line in (b"\r\n", b""):
+                break
+            name, _, value = line.decode("latin-1").partition(":")
+            if name.lower() == "content-length":
+                length = int(value)
+        await self.reader.readexactly(length)
+        return int(status_line.split()[1])
+
+    async def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            await self.writer.wait_closed()
+
+
+async def rest_load(base: str, token: str, *, clients: int, requests: int, paths: list[tuple[str, str]]) -> list[float]:
+    """``clients`` connections, each warmed up once, then ``requests`` timed requests each."""
+    host, port = base.removeprefix("http://").split(":")
+    latencies: list[float] = []
+    conns = [RawHttp(host, int(port), token) for _ in range(clients)]
+    for conn in conns:
+        await conn.connect()
+        await conn.request("GET", "/api/v1/health")  # connection set-up is not what we measure
+    body = json.dumps({"reason": "bench"}).encode()
+
+    async def worker(k: int, conn: RawHttp) -> None:
+        for i in range(requests):
+            method, path = paths[(k + i) % len(paths)]
+            t0 = time.perf_counter()
+            status = await conn.request(method, path, body if method == "POST" else b"")
+            latencies.append(time.perf_counter() - t0)
+            if status >= 400:
+                raise RuntimeError(f"{method} {path}: {status}")
+
+    await asyncio.gather(*(worker(k, c) for k, c in enumerate(conns)))
+    for conn in conns:
+        await conn.close()
     return latencies
 
 
@@ -184,7 +226,9 @@ def main(argv: list[str] | None = None) -> int:
                     rates.append(len(lat) / wall)
                 rows.append((label, statistics.median(p50s), statistics.median(p99s), statistics.median(rates)))
             base_p50 = rows[0][1]
-            print(f"REST, {args.clients} concurrent clients x {args.requests} requests, median of {args.repeat} runs")
+            load = os.getloadavg()[0]
+            print(f"REST, {args.clients} concurrent keep-alive clients x {args.requests} requests, median of "
+                  f"{args.repeat} runs (machine load average {load:.1f} on {os.cpu_count()} CPUs)")
             print(f"{'endpoint':42s} {'p50 ms':>8s} {'p99 ms':>8s} {'req/s':>8s} {'p50 / baseline':>15s}")
             for label, p50, p99, rate in rows:
                 print(f"{label:42s} {p50:8.2f} {p99:8.2f} {rate:8.0f} {p50 / base_p50:15.2f}")

@@ -14,7 +14,7 @@ router = APIRouter(tags=["audit"])
 
 
 @router.get("/audit", response_model=list[AuditEntry], summary="Audit log, newest first")
-def list_audit(services: ServicesDep, _: Viewer,
+async def list_audit(services: ServicesDep, _: Viewer,
                limit: Annotated[int, Query(ge=1, le=1000)] = 100,
                before_id: Annotated[int | None, Query(ge=1, le=2**53)] = None,
                actor: Annotated[str | None, Query(max_length=64)] = None,

@@ -15,7 +15,7 @@ CardId = Annotated[str, Path(pattern=CARD_ID_PATTERN)]
 
 
 @router.get("", response_model=list[CardPublic], summary="All test cards")
-def list_cards(services: ServicesDep, _: Viewer) -> Any:
+async def list_cards(services: ServicesDep, _: Viewer) -> Any:
     return [services.cards.public(c) for c in services.cards.list()]
 
 
@@ -28,5 +28,5 @@ def create_card(body: CardCreate, services: ServicesDep, operator: Engineer) -> 
 
 
 @router.get("/{card_id}", response_model=CardPublic, summary="One test card with the state of each entry")
-def get_card(card_id: CardId, services: ServicesDep, _: Viewer) -> Any:
+async def get_card(card_id: CardId, services: ServicesDep, _: Viewer) -> Any:
     return services.cards.public(services.cards.get(card_id))

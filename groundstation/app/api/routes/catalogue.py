@@ -1,4 +1,8 @@
-"""Catalogue: list, show, preview, propose, approve."""
+"""Catalogue: list, show, preview, propose, approve.
+
+Cheap reads (one or two indexed SQLite queries) are ``async`` and run on the event loop;
+anything that computes or writes is a plain ``def`` and runs in the thread pool.
+"""
 
 from __future__ import annotations
 
@@ -17,12 +21,12 @@ ProposalId = Annotated[int, Path(ge=1, le=2**53)]
 
 
 @router.get("", response_model=list[ManoeuvreSummary], summary="All manoeuvres with approval state")
-def list_catalogue(services: ServicesDep, _: Viewer) -> Any:
+async def list_catalogue(services: ServicesDep, _: Viewer) -> Any:
     return services.catalogue.list()
 
 
 @router.get("/proposals", response_model=list[ProposalPublic], summary="Proposals, newest first")
-def list_proposals(services: ServicesDep, _: Viewer,
+async def list_proposals(services: ServicesDep, _: Viewer,
                    status: Literal["pending", "approved", "superseded"] | None = None) -> Any:
     return [services.catalogue.proposal_public(p) for p in services.catalogue.proposals(status)]
 
@@ -37,7 +41,7 @@ def propose(body: ProposalCreate, services: ServicesDep, operator: Engineer) -> 
 
 
 @router.get("/proposals/{proposal_id}", response_model=ProposalPublic, summary="One proposal")
-def get_proposal(proposal_id: ProposalId, services: ServicesDep, _: Viewer) -> Any:
+async def get_proposal(proposal_id: ProposalId, services: ServicesDep, _: Viewer) -> Any:
     return services.catalogue.proposal_public(services.catalogue.proposal(proposal_id))
 
 

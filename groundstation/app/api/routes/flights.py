@@ -16,7 +16,7 @@ FlightId = Annotated[int, Path(ge=1, le=2**53)]
 
 
 @router.get("", response_model=list[FlightPublic], summary="All flights, newest first")
-def list_flights(services: ServicesDep, _: Viewer) -> Any:
+async def list_flights(services: ServicesDep, _: Viewer) -> Any:
     return [services.flights.public(f) for f in services.flights.list()]
 
 
@@ -29,7 +29,7 @@ def open_flight(body: FlightCreate, services: ServicesDep, operator: Director) -
 
 
 @router.get("/{flight_id}", response_model=FlightPublic, summary="One flight")
-def get_flight(flight_id: FlightId, services: ServicesDep, _: Viewer) -> Any:
+async def get_flight(flight_id: FlightId, services: ServicesDep, _: Viewer) -> Any:
     return services.flights.public(services.flights.get(flight_id))
 
 

@@ -16,7 +16,7 @@ RunId = Annotated[int, Path(ge=1, le=2**53)]
 
 
 @router.get("/runs", response_model=list[RunPublic], summary="Runs, newest first")
-def list_runs(services: ServicesDep, _: Viewer,
+async def list_runs(services: ServicesDep, _: Viewer,
               flight_id: Annotated[int | None, Query(ge=1, le=2**53)] = None,
               state: str | None = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> Any:
@@ -34,7 +34,7 @@ def create_run(body: RunCreate, services: ServicesDep, operator: Director) -> An
 
 
 @router.get("/runs/{run_id}", response_model=RunPublic, summary="One run with its history")
-def get_run(run_id: RunId, services: ServicesDep, _: Viewer) -> Any:
+async def get_run(run_id: RunId, services: ServicesDep, _: Viewer) -> Any:
     return services.runs.public(services.runs.get(run_id))
 
 
