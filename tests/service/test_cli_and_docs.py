@@ -71,8 +71,14 @@ def test_serve_runs_uvicorn_on_loopback_with_the_api(tmp_path) -> None:
         assert console.status_code == 200 and "<html" in console.text.lower()
         from websockets.sync.client import connect
 
+        from websockets.exceptions import ConnectionClosed
+
         with connect(f"ws://127.0.0.1:{port}/api/v1/live?token={token}") as ws:
             assert '"hello"' in ws.recv(timeout=10)
+        with connect(f"ws://127.0.0.1:{port}/api/v1/live?token=hapgs_1_wrong") as ws:
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.recv(timeout=10)
+        assert closed.value.rcvd.code == 4401  # what a browser sees too (not a bare 403)
     finally:
         proc.terminate()
         proc.wait(timeout=20)

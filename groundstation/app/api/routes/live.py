@@ -24,6 +24,9 @@ async def live(websocket: WebSocket) -> None:
     try:
         operator = services.tokens.authenticate(token)
     except Unauthenticated as exc:
+        # accept first: a close before accept reaches a browser as a bare 403 / code 1006,
+        # and the console needs 4401 to tell "bad token" from "network down"
+        await websocket.accept()
         await websocket.close(code=4401, reason=str(exc)[:120])
         return
     await websocket.accept()
