@@ -30,23 +30,25 @@ RECORD_HEADER = struct.Struct("<QIHH")
 
 # Runs with ``python -I -S -c``: standard library only, no hapgs import, quick to start.
 _PUMP_SOURCE = r"""
-import os, select, socket, struct, sys, time
+import collections, os, select, socket, struct, sys, time
 sock_fd, out_fd, ctl_fd = (int(a) for a in sys.argv[1:4])
 sock = socket.socket(fileno=sock_fd)
 sock.setblocking(False)
 os.set_blocking(out_fd, False)
 head = struct.Struct("<QIHH")
 buf = bytearray(65535)
-pending = bytearray()
+filling = bytearray()
+ready = collections.deque()   # full blocks waiting for the pipe; never one huge buffer to shift
+sent_of_head = 0
 now = time.time_ns
 recv_into = sock.recvfrom_into
 while True:
-    wlist = [out_fd] if pending else []
+    wlist = [out_fd] if (ready or filling) else []
     readable, writable, _ = select.select([sock_fd, ctl_fd], wlist, [], 1.0)
     if ctl_fd in readable and not os.read(ctl_fd, 1):
         break
     if sock_fd in readable:
-        for _ in range(4096):
+        for _ in range(8192):
             try:
                 size, peer = recv_into(buf)
             except (BlockingIOError, InterruptedError):
@@ -54,16 +56,27 @@ while True:
             except OSError:
                 break
             ip = int.from_bytes(socket.inet_aton(peer[0]), "big")
-            pending += head.pack(now(), ip, peer[1], size)
-            pending += buf[:size]
-    if pending:
+            filling += head.pack(now(), ip, peer[1], size)
+            filling += buf[:size]
+            if len(filling) >= 262144:
+                ready.append(bytes(filling))
+                filling = bytearray()
+    if filling and not ready:
+        ready.append(bytes(filling))
+        filling = bytearray()
+    while ready:
+        block = ready[0]
         try:
-            written = os.write(out_fd, pending[:1 << 20])
-            del pending[:written]
+            written = os.write(out_fd, memoryview(block)[sent_of_head:])
         except BlockingIOError:
-            pass
-        except BrokenPipeError:
             break
+        except BrokenPipeError:
+            raise SystemExit(0)
+        sent_of_head += written
+        if sent_of_head < len(block):
+            break
+        ready.popleft()
+        sent_of_head = 0
 """
 
 
