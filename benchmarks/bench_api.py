@@ -10,6 +10,8 @@ separate process (so client and server do not share a GIL).
   run, so the ratio shows the cost of auth + SQLite + serialisation.
 - WebSocket: ``--ws-clients`` viewers on ``/api/v1/live``; the hub publishes messages stamped
   with ``time.time_ns()`` at ``--ws-rate`` Hz; we report delivery latency p50/p99 and loss.
+- Abort: ``--aborts`` sequential ``POST /api/v1/abort`` against a service with the embedded SITL
+  (telemetry flowing): HTTP round trip and the vehicle's ack latency after the first send.
 
 Usage: ``python benchmarks/bench_api.py [--clients 50] [--requests 40] [--ws-clients 50]``
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import multiprocessing
 import os
 import statistics
@@ -190,6 +193,51 @@ def ws_fanout(pool, manager, port: int, token: str, services, *, clients: int, r
             "msgs_per_s": len(all_lat) / seconds}
 
 
+async def abort_round_trips(base: str, token: str, count: int) -> list[tuple[float, float | None]]:
+    """Sequential POST /abort: (HTTP round trip s, vehicle ack latency ms from the response)."""
+    host, port = base.removeprefix("http://").split(":")
+    reader, writer = await asyncio.open_connection(host, int(port))
+    out = []
+    body = b'{"reason": "bench"}'
+    for _ in range(count):
+        head = (f"POST /api/v1/abort HTTP/1.1\r\nHost: {host}\r\nAuthorization: Bearer {token}\r\n"
+                f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n")
+        t0 = time.perf_counter()
+        writer.write(head.encode() + body)
+        await reader.readline()
+        length = 0
+        while (line := await reader.readline()) not in (b"\r\n", b""):
+            if line.lower().startswith(b"content-length:"):
+                length = int(line.split(b":")[1])
+        data = json.loads(await reader.readexactly(length))
+        out.append((time.perf_counter() - t0, data.get("latency_ms")))
+        await asyncio.sleep(0.05)
+    writer.close()
+    return out
+
+
+def abort_process(base: str, token: str, count: int) -> list[tuple[float, float | None]]:
+    return asyncio.run(abort_round_trips(base, token, count))
+
+
+def bench_abort_with_sitl(context, count: int) -> None:
+    """POST /abort against the embedded SITL: the whole path a test director's click takes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(data_dir=Path(tmp), vehicle_mode="embedded")
+        db = Database(settings.db_path)
+        token = TokenStore(db).create("bench", "viewer")
+        db.close()
+        app = create_app(settings)
+        with Server(app) as server, context.Pool(1) as pool:
+            rows = pool.apply(abort_process, (f"http://127.0.0.1:{server.port}", token, count))
+    http_ms = [r[0] * 1e3 for r in rows]
+    ack_ms = [r[1] for r in rows if r[1] is not None]
+    print(f"\nPOST /api/v1/abort with the embedded SITL (telemetry flowing), {count} sequential aborts")
+    print(f"  HTTP round trip p50 {percentile(http_ms, 50):.2f} ms, p99 {percentile(http_ms, 99):.2f} ms; "
+          f"vehicle ack after first send p50 {percentile(ack_ms, 50):.2f} ms, p99 {percentile(ack_ms, 99):.2f} ms; "
+          f"acked {len(ack_ms)}/{count}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clients", type=int, default=50)
@@ -198,7 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ws-rate", type=float, default=50.0, help="published messages per second")
     parser.add_argument("--ws-seconds", type=float, default=4.0)
     parser.add_argument("--repeat", type=int, default=3, help="repeat each measurement, report the median")
+    parser.add_argument("--aborts", type=int, default=50, help="aborts sent through the API to the SITL (0: skip)")
     args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)  # the vehicle's STATUSTEXT warnings are not results
 
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), vehicle_mode="off", live_rate_hz=10.0)
@@ -240,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"p99 {statistics.median(r['p99_ms'] for r in results):.2f} ms, "
                   f"{statistics.median(r['msgs_per_s'] for r in results):.0f} msgs/s delivered, "
                   f"loss {statistics.median(r['loss_pct'] for r in results):.2f} %")
+    if args.aborts:
+        bench_abort_with_sitl(multiprocessing.get_context("spawn"), args.aborts)
     return 0
 
 
