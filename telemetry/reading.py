@@ -100,7 +100,10 @@ class Recording:
         if self.summary is None or not self.summary.chunk_indexes:
             self._file.close()
             raise RecordingError(f"{self.path} has no summary/index (truncated?); run `hapgs mcap recover {self.path}`")
-        self.topics = {c.topic: c for c in self.summary.channels.values()}
+        self.topics = {c.topic: c for c in self.summary.channels.values()}  # the last channel of a topic
+        self._channels_of: dict[str, list[Any]] = defaultdict(list)  # a topic re-registered (new map) has several
+        for channel in self.summary.channels.values():
+            self._channels_of[channel.topic].append(channel)
         self._index = IndexedMessages(self._file, self.summary)
         self._protobuf = ProtobufDecoderFactory()
         self.channel_map = self._load_channel_map()
@@ -120,10 +123,10 @@ class Recording:
 
     def message_count(self, topic: str) -> int:
         """Messages on ``topic`` according to the summary statistics."""
-        channel = self.topics.get(topic)
-        if channel is None or self.summary.statistics is None:
+        if self.summary.statistics is None:
             return 0
-        return self.summary.statistics.channel_message_counts.get(channel.id, 0)
+        counts = self.summary.statistics.channel_message_counts
+        return sum(counts.get(channel.id, 0) for channel in self._channels_of.get(topic, ()))
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """All metadata records by name (later records win)."""
@@ -219,24 +222,21 @@ class Recording:
 
     def _iter_channel_values(self, topics: list[str], start_ns: int | None, end_ns: int | None,
                              limits: dict[str, float]) -> Iterator[tuple[str, int, int, list[tuple[str, float]]]]:
-        field_maps: dict[str, dict[str, str]] = {}
-        for topic in topics:
-            channel = self.topics.get(topic)
-            if channel is not None and topic.startswith("/eng/"):
-                field_maps[topic] = json.loads(channel.metadata.get("fields", "{}"))
+        field_maps: dict[int, dict[str, str]] = {}
         decoders, channels = {}, {}
         for topic in topics:
-            channel = self.topics.get(topic)
-            if channel is None:
-                continue
-            decoder = self._protobuf.decoder_for(channel.message_encoding, self.summary.schemas.get(channel.schema_id))
-            if decoder is not None:
+            for channel in self._channels_of.get(topic, ()):
+                decoder = self._protobuf.decoder_for(channel.message_encoding, self.summary.schemas.get(channel.schema_id))
+                if decoder is None:
+                    continue
                 decoders[channel.id], channels[channel.id] = decoder, channel
+                if topic.startswith("/eng/"):
+                    field_maps[channel.id] = json.loads(channel.metadata.get("fields", "{}"))
         for channel_id, log_time, data in self._index.iter(decoders, start_ns, end_ns):
             decoded = decoders[channel_id](data)
             topic = channels[channel_id].topic
             if topic.startswith("/eng/"):
-                fmap = field_maps[topic]
+                fmap = field_maps[channel_id]
                 pairs = [(fmap[f], float(getattr(decoded, f))) for f in fmap]
                 vehicle_ns = int(decoded.vehicle_time_ns)
                 yield topic, log_time, vehicle_ns if vehicle_ns < _BOOT_TIME_LIMIT_NS else 0, pairs

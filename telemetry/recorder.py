@@ -354,9 +354,13 @@ class McapRecorder:
             _, name, data, media_type, t = item
             self._writer.add_attachment(t, t, name, media_type, data)
         elif kind == "chanmap":
-            self._channel_map = item[1]
-            self._arrays.clear()
-            self._attach_channel_map(item[1])
+            new_map: ChannelMap = item[1]
+            old = self._channel_map.arrays if self._channel_map is not None else {}
+            for array_id in list(self._arrays):
+                if old.get(array_id) != new_map.arrays.get(array_id):
+                    del self._arrays[array_id]  # layout changed: a new channel on the same topic
+            self._channel_map = new_map
+            self._attach_channel_map(new_map)
 
     def _attach_channel_map(self, channel_map: ChannelMap) -> None:
         now = time.time_ns()

@@ -223,3 +223,32 @@ def test_cli_recover_reports_a_non_mcap_file_as_a_user_error(tmp_path):
     result = subprocess.run([sys.executable, "-m", "groundstation.cli", "mcap", "recover", str(bogus)],
                             cwd=ROOT, capture_output=True, text=True, env=dict(os.environ, MAVLINK20="1"))
     assert result.returncode == 2 and "not an MCAP file" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_channel_map_arriving_later_keeps_both_layouts_readable(tmp_path):
+    from telemetry.link_api import ReceivedMessage
+    from telemetry.reading import Recording
+
+    path = tmp_path / "remap.mcap"
+    rec = McapRecorder(path, channel_map=ChannelMap.protocol_default())
+    codec, dec = new_codec(1, 1), new_codec(2, 2)
+
+    def put(i: int, v_tas: float, alpha: float, order_swapped: bool) -> None:
+        data = [alpha, v_tas] if order_swapped else [v_tas, alpha]
+        frame = bytes(mavlink.MAVLink_debug_float_array_message(i * 10_000, b"FHP", 1, data + [0.0] * 56).pack(codec))
+        rec.record(ReceivedMessage(dec.parse_buffer(frame)[0], 1_000_000_000 + i * 10_000_000, frame, i * 10_000_000))
+
+    for i in range(50):
+        put(i, 10.0, 2.0, False)
+    rec.flush()
+    vehicle_map = ChannelMap.from_json(json.dumps({"version": 1, "arrays": [{"array_id": 1, "name": "FHP", "channels": [
+        {"index": 0, "name": "fhp.alpha", "unit": "deg"}, {"index": 1, "name": "fhp.v_tas", "unit": "m/s"}]}]}))
+    rec.set_channel_map(vehicle_map)
+    for i in range(50, 100):
+        put(i, 11.0, 3.0, True)
+    rec.close()
+    with Recording(path) as recording:
+        series = recording.read_channels()
+        assert recording.channel_map.unit("fhp.alpha") == "deg"
+    assert list(series["fhp.v_tas"].values) == [10.0] * 50 + [11.0] * 50
+    assert list(series["fhp.alpha"].values) == [2.0] * 50 + [3.0] * 50
