@@ -93,6 +93,8 @@ def _record(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     local = link.local_address
     print(f"recording {args.mavlink} (bound to {local}) into {args.out}", flush=True)
+    if view is not None:
+        print(f"live Rerun view: {view.where}", flush=True)
 
     if not args.channel_map and not args.no_download:
         def fetch_map() -> None:
