@@ -270,12 +270,15 @@ class FlightControl:
             try:
                 if kind == "player":
                     state = PLAYER_STATES[args[0]] if 0 <= args[0] < len(PLAYER_STATES) else f"STATE_{args[0]}"
+                    snap = self.client.snapshot()
+                    code = snap.last_abort_code
                     if state in ("COMPLETED", "ABORTED", "FAILED"):
                         self.monitor.disarm()
-                        code = self.client.snapshot().last_abort_code
                         self._event("info", "manoeuvre.end", state, abort_code=code)
-                        if self._control is not None:
-                            self._control.on_player_state(state, abort_reason=_ABORT_NAMES.get(code, str(code)))
+                    # act only on what the player says *now*: a stale edge (queued behind a slow
+                    # database write) must not end the next run
+                    if self._control is not None and self._player_state == args[0]:
+                        self._control.on_player_state(state, abort_reason=_ABORT_NAMES.get(code, str(code)))
                 elif kind == "envelope_abort":
                     status = args[0]
                     self._event("error", "envelope.abort", status.abort_reason or "envelope", **_status_fields(status))

@@ -107,6 +107,9 @@ class RunControl:
             vehicle.arm(actor=operator.name)
         except VehicleRefused as exc:
             raise Conflict(f"arm of run {run_id} refused: {exc}", code="vehicle_refused", check=exc.check) from exc
+        except Exception as exc:  # a link fault is the vehicle's refusal too, never a 500
+            logger.exception("arm failed")
+            raise Conflict(f"arm of run {run_id} failed: {exc}", code="vehicle_refused", check="arm") from exc
         return self.runs.transition(run_id, "armed", operator, expect="verified")
 
     def start(self, operator: Operator, run_id: int) -> RunRow:
@@ -125,9 +128,12 @@ class RunControl:
         self.runs.transition(run_id, "running", operator, expect="armed")
         try:
             vehicle.start(actor=operator.name)
-        except VehicleRefused as exc:
+        except Exception as exc:
+            check = exc.check if isinstance(exc, VehicleRefused) else "start"
+            if not isinstance(exc, VehicleRefused):
+                logger.exception("start failed")
             self.runs.try_transition(run_id, "failed", operator, reason=f"start refused: {exc}")
-            raise Conflict(f"start of run {run_id} refused: {exc}", code="vehicle_refused", check=exc.check) from exc
+            raise Conflict(f"start of run {run_id} refused: {exc}", code="vehicle_refused", check=check) from exc
         return self.runs.get(run_id)
 
     def abort(self, operator: Operator, reason: str) -> tuple[RunRow | None, AbortOutcome]:
@@ -148,14 +154,17 @@ class RunControl:
     def on_player_state(self, state: str, *, abort_reason: str | None = None) -> None:
         """The player reported ``state`` (``COMPLETED``, ``ABORTED``, ``FAILED``, ...)."""
         run = self.runs.current()
-        if run is None or run.state != "running":
+        if run is None:
             return
-        if state == "COMPLETED":
+        if state == "COMPLETED" and run.state == "running":
             self.runs.try_transition(run.id, "completed", "vehicle", reason=None)
-        elif state == "ABORTED":
+        elif state == "ABORTED" and run.state in ("verified", "armed", "running"):
+            # also an onboard abort before start (e.g. the vehicle lost our heartbeat while armed)
             self.runs.try_transition(run.id, "aborted", "vehicle", reason=f"vehicle aborted: {abort_reason or 'unknown'}")
-        elif state == "FAILED":
+        elif state == "FAILED" and run.state in ("verified", "armed", "running"):
             self.runs.try_transition(run.id, "failed", "vehicle", reason="vehicle player failed")
+        elif state == "IDLE" and run.state in ("armed", "running"):
+            self.runs.try_transition(run.id, "failed", "vehicle", reason="vehicle player reset to IDLE (table lost)")
 
     def on_envelope_abort(self, reason: str) -> None:
         """The envelope watch aborted (it has already sent the abort command)."""
