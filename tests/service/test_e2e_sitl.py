@@ -90,6 +90,11 @@ def test_approve_upload_verify_arm_start_complete_recorded(sitl_api: Api) -> Non
     v = [m["v_tas_m_s"] for m in seen["telemetry"] if m["v_tas_m_s"] is not None]
     assert v and 8.0 < min(v) and max(v) < 12.5
     assert all("margins" in m and "v_o_min" in m["margins"] for m in seen["envelope"])
+    assert any(m["armed"] for m in seen["envelope"])  # the watch aborts while the run is running
+    # telemetry is downsampled to the live rate (10 Hz), not the vehicle's 50-100 Hz
+    stamps = [m["t_ns"] for m in seen["telemetry"]]
+    span_s = (stamps[-1] - stamps[0]) / 1e9
+    assert span_s > 2.0 and len(stamps) <= 12 * span_s + 5
     closed = api.post(f"/flights/{flight['id']}/close").json()
     assert closed["state"] == "closed" and closed["recording"]["messages"] > 500
     # the recording downloads and holds the flight metadata, MAVLink and the manoeuvre events

@@ -127,3 +127,21 @@ def test_run_list_filters(api: Api, state: str) -> None:
         assert r.status_code == 422 and r.json()["field"] == "query.state"
     else:
         assert r.status_code == 200 and r.json() == []
+
+
+def test_flight_close_waits_for_the_active_run_and_download_needs_a_closed_flight(api: Api) -> None:
+    flight = api.post("/flights", json={"name": "FT-01", "metadata": {"site": "A"}}).json()
+    r = api.get(f"/flights/{flight['id']}/recording")
+    assert r.status_code == 409 and r.json()["allowed"] == ["closed"]
+    run_id = api.post("/runs", json={"manoeuvre_id": "ail-121-left"}).json()["id"]
+    api.client.app.state.services.runs.transition(run_id, "uploading", "director")
+    r = api.post(f"/flights/{flight['id']}/close")
+    assert r.status_code == 409 and r.json()["error"] == "run_active" and r.json()["run_id"] == run_id
+    api.post("/abort")
+    closed = api.post(f"/flights/{flight['id']}/close").json()
+    assert closed["state"] == "closed" and closed["closed_at"] and closed["metadata"] == {"site": "A"}
+    r = api.get(f"/flights/{flight['id']}/recording")  # no vehicle, so nothing was recorded
+    assert r.status_code == 404 and r.json()["field"] == "path.flight_id"
+    assert api.post(f"/flights/{flight['id']}/close").status_code == 409
+    assert api.post("/runs", json={"manoeuvre_id": "ail-121-left", "flight_id": flight["id"]}).json()["error"] \
+        == "no_open_flight"
