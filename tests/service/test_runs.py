@@ -145,3 +145,17 @@ def test_flight_close_waits_for_the_active_run_and_download_needs_a_closed_fligh
     assert api.post(f"/flights/{flight['id']}/close").status_code == 409
     assert api.post("/runs", json={"manoeuvre_id": "ail-121-left", "flight_id": flight["id"]}).json()["error"] \
         == "no_open_flight"
+
+
+def test_upload_refuses_a_definition_changed_after_planning(api: Api) -> None:
+    api.post("/flights", json={"name": "FT-01"})
+    run = api.post("/runs", json={"manoeuvre_id": "stab-doublet-up"}).json()
+    spec = api.get("/catalogue/stab-doublet-up").json()["spec"]
+    spec["amplitude_deg"] = 8.0
+    proposal = api.post("/catalogue/proposals", "engineer", json={"spec": spec}).json()
+    api.post(f"/catalogue/proposals/{proposal['proposal_id']}/approve", "approver",
+             json={"basis": "memo", "content_hash": proposal["content_hash"]})
+    r = api.post(f"/runs/{run['id']}/upload")
+    assert r.status_code == 409 and r.json()["error"] == "not_approved"
+    assert run["content_hash"] in r.json()["detail"] and proposal["content_hash"] in r.json()["detail"]
+    assert api.get(f"/runs/{run['id']}").json()["state"] == "planned"
