@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
+import anyio
+import anyio.to_thread
+
 from fastapi import APIRouter, Body, Path, Query
 
 from ...schemas import RUN_STATES, AbortRequest, AbortResult, ErrorBody, RunCreate, RunPublic
@@ -53,10 +56,17 @@ def start(run_id: RunId, services: ServicesDep, operator: Director) -> Any:
     return services.runs.public(services.control.start(operator, run_id))
 
 
+_abort_limiter: anyio.CapacityLimiter | None = None
+
+
 @router.post("/abort", response_model=AbortResult, summary="Abort whatever runs (every authenticated role)")
-def abort(services: ServicesDep, operator: Viewer,
-          body: Annotated[AbortRequest | None, Body()] = None) -> Any:
+async def abort(services: ServicesDep, operator: Viewer,
+                body: Annotated[AbortRequest | None, Body()] = None) -> Any:
+    """Runs on its own small thread limiter: a thread pool busy with slow uploads cannot delay it."""
+    global _abort_limiter
+    if _abort_limiter is None:
+        _abort_limiter = anyio.CapacityLimiter(8)
     reason = body.reason if body is not None else "operator abort"
-    run, outcome = services.control.abort(operator, reason)
+    run, outcome = await anyio.to_thread.run_sync(services.control.abort, operator, reason, limiter=_abort_limiter)
     return AbortResult(run_id=run.id if run else None, run_state=run.state if run else None,
                        acked=outcome.acked, attempts=outcome.attempts, latency_ms=outcome.latency_ms)
