@@ -50,9 +50,13 @@ def _on_startup(services: Services) -> None:
         except Exception:
             logger.exception("abort after restart failed")
     flight = services.flights.resume_after_restart()
+    rules = getattr(services.vehicle, "rules", None) or services.settings.envelope_rules()
     services.audit.record("system", "service.start", result="ok",
                           recovered_runs=[r.id for r in recovered], open_flight=flight.id if flight else None,
-                          vehicle_mode=services.settings.vehicle_mode)
+                          vehicle_mode=services.settings.vehicle_mode,
+                          envelope_rules=rules.to_dict() if rules is not None else None)
+    if rules is not None:
+        logger.info("envelope rules: %s", rules.to_dict())
     services.runs.listeners.append(lambda run: hub.publish({"type": "run", "run": services.runs.public(run)}))
 
 

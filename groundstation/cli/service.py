@@ -40,6 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="state (SQLite) and recordings (MCAP) directory (default: ./hapgs-data)")
     serve.add_argument("--host", type=_loopback_or_any, default="127.0.0.1")
     serve.add_argument("--port", type=_port, default=8000)
+    serve.add_argument("--envelope-rules", type=Path, metavar="FILE",
+                       help="JSON or TOML file of envelope rules (docs/envelope.md names); default Table 4 / sec. 4.1")
     serve.add_argument("--cors-origin", action="append", default=[], metavar="ORIGIN",
                        help="allow this browser origin (repeatable); CORS is closed by default")
     serve.set_defaults(handler=_serve)
@@ -128,7 +130,9 @@ def _serve(args: argparse.Namespace) -> int:
         mode, mavlink = "off", None
     else:
         mode = "connect"
-    settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin))
+    settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin),
+                        envelope_rules_path=args.envelope_rules)
+    settings.envelope_rules()  # refuse a bad rules file with one line, before anything starts
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     for name in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(name).addFilter(RedactTokens())

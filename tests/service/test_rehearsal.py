@@ -52,3 +52,23 @@ def test_rehearsal_of_a_card_and_bad_requests(api: Api) -> None:
     r = api.post("/rehearsals", "engineer", json={"card_id": "short", "plots": False})
     assert r.status_code == 200 and r.json()["card_id"] == "short"
     assert [x["manoeuvre_id"] for x in r.json()["results"]] == ["stab-doublet-down"]
+
+
+def test_envelope_rules_file_sets_the_limits_and_is_logged(tmp_path, tokens) -> None:
+    from conftest import TestClient
+
+    from groundstation.app.core.config import Settings
+    from groundstation.app.main import create_app
+
+    rules = tmp_path / "rules.toml"
+    rules.write_text("[envelope]\nv_o_min_m_s = 9.6\nband_tolerance_m_s = 0.3\n")
+    settings = Settings(data_dir=tmp_path / "data", vehicle_mode="off", envelope_rules_path=rules)
+    with TestClient(create_app(settings)) as client:
+        api = Api(client, tokens)
+        start = api.get("/audit", params={"action": "service.start"}).json()[0]
+        assert start["detail"]["envelope_rules"]["v_o_min_m_s"] == 9.6
+        r = api.post("/rehearsals", "engineer", json={"manoeuvre_ids": ["stab-13211-long-down"], "plots": False})
+        result = r.json()["results"][0]
+        assert result["limits"]["v_o_min_m_s"] == 9.6 and result["limits"]["band_tolerance_m_s"] == 0.3
+        # with the band raised to 9.6 m/s and a 0.3 m/s tolerance the long 13211 (down to ~9 m/s) would abort
+        assert result["would_abort"] and "V_O,min" in result["abort_reason"]

@@ -37,6 +37,10 @@ class Settings:
         Rate of telemetry and envelope messages on the live WebSocket, Hz.
     abort_timeout_s : float
         How long the abort resends before giving up, s.
+    sitl_speed : float
+        Real-time factor of the embedded SITL (1 = real time).
+    envelope_rules_path : Path or None
+        JSON or TOML file of envelope rules (``EnvelopeRules`` field names); unset = defaults.
     """
 
     data_dir: Path = Path("hapgs-data")
@@ -46,6 +50,25 @@ class Settings:
     live_rate_hz: float = 10.0
     abort_timeout_s: float = 3.0
     sitl_speed: float = 1.0
+    envelope_rules_path: Path | None = None
+
+    def envelope_rules(self):  # -> groundstation.envelope.EnvelopeRules
+        """The envelope rules: the file's values over the defaults (``EnvelopeRuleError`` names a bad one)."""
+        from groundstation.envelope import EnvelopeRules
+
+        if self.envelope_rules_path is None:
+            return EnvelopeRules()
+        path = Path(self.envelope_rules_path)
+        text = path.read_text(encoding="utf-8")
+        if path.suffix.lower() == ".toml":
+            import tomllib
+
+            data = tomllib.loads(text)
+        else:
+            import json
+
+            data = json.loads(text)
+        return EnvelopeRules.from_dict(data.get("envelope", data))
 
     @property
     def db_path(self) -> Path:

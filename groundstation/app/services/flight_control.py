@@ -100,6 +100,7 @@ class FlightControl:
         """Connect as the settings say (embedded SITL or ``settings.mavlink``)."""
         from telemetry.link import open_link
 
+        settings.envelope_rules()  # a bad rules file is refused before anything starts
         sitl = None
         if settings.vehicle_mode == "embedded":
             sitl = start_embedded_sitl(speedup=settings.sitl_speed)
@@ -112,7 +113,7 @@ class FlightControl:
         link = open_link(connection, heartbeat=True)
         if sitl is not None:
             wait_for_heartbeat(link, timeout_s=5.0)
-        control = cls(link, sitl=sitl, abort_timeout_s=settings.abort_timeout_s)
+        control = cls(link, sitl=sitl, abort_timeout_s=settings.abort_timeout_s, rules=settings.envelope_rules())
         control.wait_link(timeout_s=3.0 if sitl is not None else 0.0)
         return control
 

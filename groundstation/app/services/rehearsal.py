@@ -78,7 +78,6 @@ def _plot(result: Any, surface: str, title: str) -> str:
 
 def run_rehearsal(services: Any, body: RehearsalCreate) -> dict[str, Any]:
     """Rehearse a card or a list of manoeuvres; see docs/api.md for the result."""
-    from groundstation.envelope import EnvelopeRules
     from sim_bridge.rehearsal import rehearse
 
     if (body.card_id is None) == (body.manoeuvre_ids is None):
@@ -88,7 +87,7 @@ def run_rehearsal(services: Any, body: RehearsalCreate) -> dict[str, Any]:
     else:
         ids = list(body.manoeuvre_ids or [])
     definitions = [services.catalogue.get(mid, field=f"body.manoeuvre_ids.{i}") for i, mid in enumerate(ids)]
-    rules = getattr(services.vehicle, "rules", None) or EnvelopeRules()
+    rules = getattr(services.vehicle, "rules", None) or services.settings.envelope_rules()
     limits = {"v_s_m_s": rules.v_s_m_s, "v_o_min_m_s": rules.v_o_min_m_s, "v_o_max_m_s": rules.v_o_max_m_s,
               "v_ne_m_s": rules.v_ne_m_s, "band_tolerance_m_s": rules.band_tolerance_m_s,
               "phi_max_deg": rules.bank_limit_deg, "nz_min": rules.nz_min, "nz_max": rules.nz_max,
