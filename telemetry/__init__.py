@@ -3,6 +3,7 @@
 Modules
 -------
 link        :func:`open_link` → :class:`MavlinkLink` (UDP/TCP/serial, lossless, counted)
+udp_pump    the UDP receive process behind a link (drains the socket outside our GIL)
 channels    :class:`ChannelMap` (vehicle JSON map + standard messages → named channels)
 stream      :class:`EngineeringStream` (``callback(time_ns, {channel: value})``)
 recorder    :class:`McapRecorder` (one MCAP per flight, typed protobuf channels, raw frames, events)
@@ -16,12 +17,14 @@ Error tree (each subclasses a builtin)::
     ValueError
      ├── ConnectionStringError      bad connection string               (transports)
      ├── ChannelMapError            invalid channel-map JSON            (channels)
+     ├── RerunModeError             bad --rerun argument                (rerun_view)
      └── RecordingError             not an MCAP / unusable recording    (recording_errors)
+          └── ManoeuvreNotFound     (also LookupError)
     ConnectionError
      └── LinkError                  transport failed                    (transports)
           └── NoPeerError           nobody to send to yet
     TimeoutError
-     └── LinkTimeout                wait_for saw nothing in time        (link)
+     └── LinkTimeout                wait_for / expect saw nothing       (link)
     OSError
      └── RecorderDiskError          the recording could not be written  (recording_errors)
 """
