@@ -110,6 +110,8 @@ class Background:
                 except subprocess.TimeoutExpired:
                     continue
         self._reader.join(2.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
         return self.proc.returncode
 
 
