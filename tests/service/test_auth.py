@@ -58,7 +58,7 @@ ROLE_MATRIX = [
     ("post", "/runs/1/upload", None, "director"),
     ("post", "/runs/1/arm", None, "director"),
     ("post", "/runs/1/start", None, "director"),
-    ("post", "/rehearsals", {"manoeuvre_ids": ["ail-121-left"]}, "engineer"),
+    ("post", "/rehearsals", {"manoeuvre_ids": ["ail-121-left"], "seed": -1}, "engineer"),  # 422 past the role check
 ]
 ORDER = ["viewer", "engineer", "approver", "director"]
 
