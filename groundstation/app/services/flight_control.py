@@ -87,6 +87,7 @@ class FlightControl:
         self._recorder_lock = threading.Lock()
         self._arrays: dict[int, tuple[float, ...]] = {}
         self._player_state: int | None = None
+        self._loaded_manoeuvre_id: str | None = None  # names the manoeuvre in start/end/abort events
         self._alerts: list[dict[str, Any]] = []
         self.monitor = EnvelopeMonitor(link, self.rules, on_abort=self._on_envelope_abort,
                                        on_alert=self._on_alert, channels=channels)
@@ -159,6 +160,7 @@ class FlightControl:
             raise VehicleRefused(str(exc), check="link") from exc
         except VehicleError as exc:
             raise VehicleRefused(str(exc), check="verify") from exc
+        self._loaded_manoeuvre_id = report.manoeuvre_id
         self._event("info", "upload.done", f"verified {report.manoeuvre_id}", remote_path=report.remote_path,
                     crc32=report.crc32, content_hash=report.content_hash)
         return {"remote_path": report.remote_path, "bytes": report.size_bytes, "crc32": f"0x{report.crc32:08x}",
@@ -186,13 +188,15 @@ class FlightControl:
         except VehicleRefused:
             self.monitor.disarm()
             raise
-        self._event("info", "manoeuvre.start", "start acknowledged", actor=actor)
+        self._event("info", "manoeuvre.start", "start acknowledged", actor=actor,
+                    manoeuvre_id=self._loaded_manoeuvre_id)
 
     def abort(self, reason: str, *, actor: str) -> AbortOutcome:
         handle = self.client.send_abort(reason_code=20, timeout_s=self.abort_timeout_s)
         acked = handle.wait(self.abort_timeout_s + 1.0)
         self.monitor.disarm()
-        self._event("warning", "manoeuvre.abort", reason, actor=actor, acked=acked, sends=handle.sends)
+        self._event("warning", "manoeuvre.abort", reason, actor=actor, acked=acked, sends=handle.sends,
+                    manoeuvre_id=self._loaded_manoeuvre_id)
         latency = handle.ack_latency_s
         return AbortOutcome(acked=acked, attempts=handle.sends, latency_ms=None if latency is None else latency * 1e3)
 
@@ -275,7 +279,10 @@ class FlightControl:
                     code = snap.last_abort_code
                     if state in ("COMPLETED", "ABORTED", "FAILED"):
                         self.monitor.disarm()
-                        self._event("info", "manoeuvre.end", state, abort_code=code)
+                        # export pairs start with end (completed) or abort (aborted/failed)
+                        name = "manoeuvre.end" if state == "COMPLETED" else "manoeuvre.abort"
+                        self._event("info" if state == "COMPLETED" else "warning", name, state, abort_code=code,
+                                    manoeuvre_id=self._loaded_manoeuvre_id)
                     # act only on what the player says *now*: a stale edge (queued behind a slow
                     # database write) must not end the next run
                     if self._control is not None and self._player_state == args[0]:
