@@ -70,7 +70,10 @@ class EnvelopeRules:
     heartbeat_timeout_s : float
         Vehicle heartbeat silence that counts as a link loss (s).
     prediction_horizon_s : float
-        Abort when the measured trend reaches an abort limit within this time (s).
+        Abort when the measured trend reaches an abort limit within this time (s). 0.3 s is
+        about the time the player needs to bring a 10 deg deflection back to trim at 30 deg/s,
+        and the longest horizon that did not false-abort the approved stabiliser doublet on
+        the SITL (docs/envelope.md).
     trend_window_s : float
         Length of the least-squares window for value and slope estimates (s).
     curvature_window_s : float
@@ -98,7 +101,7 @@ class EnvelopeRules:
     load_ratio_limit: float = 0.5
     telemetry_timeout_s: float = 0.5
     heartbeat_timeout_s: float = 3.0
-    prediction_horizon_s: float = 0.5
+    prediction_horizon_s: float = 0.3
     trend_window_s: float = 0.5
     curvature_window_s: float = 0.0
     warning_fraction: float = 0.8
