@@ -16,7 +16,6 @@ thread, so the link's receive thread never waits for SQLite.
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import threading
 import time
@@ -24,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.config import Settings
+from .live_sampler import clean_json as _clean
 from .run_control import AbortOutcome, VehicleRefused
 
 __all__ = ["FlightControl", "REFUSAL_CHECKS"]
@@ -66,20 +66,7 @@ class FlightControl:
         self._audit_sink: Any = None
         self.client = VehicleClient(link, audit=self._vehicle_audit)
         self.channel_map: Any = None
-        channels = None
-        if read_channel_map:
-            try:
-                from groundstation.envelope import ChannelLocator
-                from telemetry.channels import ChannelMap
-                from telemetry.ftp import FtpClient
-
-                with FtpClient(link) as ftp:
-                    data = ftp.download("/hapgs/channel_map.json")
-                channels = ChannelLocator.from_channel_map(data)
-                self.client.channels = channels
-                self.channel_map = ChannelMap.from_json(data)
-            except Exception as exc:  # a vehicle without a channel map still flies on the defaults
-                logger.warning("no channel map from the vehicle (%s); using the protocol defaults", exc)
+        channels = self._read_channel_map() if read_channel_map else None
         self._events: queue.SimpleQueue[tuple[str, tuple[Any, ...]] | None] = queue.SimpleQueue()
         self._control: Any = None
         self._hub: Any = None
@@ -94,6 +81,34 @@ class FlightControl:
         self._unsubscribe = link.subscribe(self._on_message, types=("NAMED_VALUE_INT", "DEBUG_FLOAT_ARRAY"))
         self._worker = threading.Thread(target=self._run_events, name="flight-control-events", daemon=True)
         self._worker.start()
+
+    def _read_channel_map(self) -> Any:
+        """Download the vehicle's channel map; return its ChannelLocator (``None`` on failure)."""
+        try:
+            from groundstation.envelope import ChannelLocator
+            from telemetry.channels import ChannelMap
+            from telemetry.ftp import FtpClient
+
+            with FtpClient(self.link) as ftp:
+                data = ftp.download("/hapgs/channel_map.json")
+            channels = ChannelLocator.from_channel_map(data)
+            self.client.channels = channels
+            self.channel_map = ChannelMap.from_json(data)
+            return channels
+        except Exception as exc:  # a vehicle without a channel map still flies on the defaults
+            logger.warning("no channel map from the vehicle (%s); using the protocol defaults", exc)
+            return None
+
+    def _ensure_channel_map(self) -> None:
+        """Retry the channel map (the vehicle may have come up after the service)."""
+        if self.channel_map is not None:
+            return
+        channels = self._read_channel_map()
+        if channels is not None:
+            self.monitor.channels = channels  # load ratios are watched from now on
+            recorder = self._recorder
+            if recorder is not None:
+                recorder.set_channel_map(self.channel_map)
 
     # -- construction -----------------------------------------------------------------------
     @classmethod
@@ -143,6 +158,7 @@ class FlightControl:
 
         if getattr(table, "content_hash", content_hash) != content_hash:
             raise VehicleRefused("table content hash differs from the approved definition", check="content_hash")
+        self._ensure_channel_map()
         try:
             report = self.client.upload_table(table)
         except LinkLost as exc:
@@ -310,40 +326,15 @@ class FlightControl:
             except Exception:
                 logger.exception("vehicle event %s failed", kind)
 
-    # -- live stream ------------------------------------------------------------------------------
+    def latest_array(self, array_id: int) -> tuple[float, ...] | None:
+        """Last ``DEBUG_FLOAT_ARRAY`` data of ``array_id`` (docs/protocol.md channel map)."""
+        return self._arrays.get(array_id)
+
     def live_messages(self, slow: bool) -> list[dict[str, Any]]:
         """Telemetry and envelope messages (each tick), vehicle status (``slow`` ticks)."""
-        now_ns = time.time_ns()
-        att = self.link.last("ATTITUDE")
-        hud = self.link.last("VFR_HUD")
-        status = self.monitor.latest()
-        values = dict(status.values) if status is not None else {}
-        surf = self._arrays.get(2)
-        telemetry = {
-            "type": "telemetry", "t_ns": now_ns,
-            "v_tas_m_s": values.get("v_tas_m_s", hud.msg.airspeed if hud is not None else None),
-            "phi_deg": math.degrees(att.msg.roll) if att is not None else None,
-            "theta_deg": math.degrees(att.msg.pitch) if att is not None else None,
-            "psi_deg": math.degrees(att.msg.yaw) if att is not None else None,
-            "nz": values.get("nz"), "alt_m": float(hud.msg.alt) if hud is not None else None,
-            "surfaces_deg": None if surf is None else {"stabiliser": surf[3], "aileron": surf[4], "rudder": surf[5]},
-            "load_ratio_max": values.get("load_ratio"),
-        }
-        out = [_clean(telemetry)]
-        if status is not None:
-            ttl = {k: v for k, v in status.time_to_limit_s.items() if v is not None}
-            nearest = min(ttl.items(), key=lambda kv: kv[1]) if ttl else (None, None)
-            level = "abort" if status.abort else ("warn" if status.alerts else "ok")
-            out.append(_clean({"type": "envelope", "t_ns": now_ns, "status": level, "margins": dict(status.margins),
-                               "time_to_limit_s": nearest[1], "limit": nearest[0],
-                               "time_to_limit_by_rule_s": dict(status.time_to_limit_s),
-                               "alerts": [a.to_dict() for a in status.alerts], "armed": self.monitor.armed}))
-        if slow:
-            snap = self.client.snapshot()
-            out.append(_clean({"type": "vehicle", "link_alive": self.link_alive(), "mode": snap.mode_name,
-                               "player_state": snap.player_state, "heartbeat_age_s": snap.heartbeat_age_s,
-                               "player_index": snap.player_index}))
-        return out
+        from .live_sampler import vehicle_messages
+
+        return vehicle_messages(self, slow)
 
     def close(self) -> None:
         """Stop recording, monitor, client, link and the embedded SITL."""
@@ -380,20 +371,6 @@ def wait_for_heartbeat(link: Any, *, timeout_s: float) -> None:
 
 def _plain(value: Any) -> bool:
     return isinstance(value, (str, int, float, bool)) or value is None
-
-
-def _clean(data: dict[str, Any]) -> dict[str, Any]:
-    """Replace non-finite floats (JSON cannot carry them) with None, recursively."""
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, float) and not math.isfinite(value):
-            value = None
-        elif isinstance(value, dict):
-            value = _clean(value)
-        elif isinstance(value, list):
-            value = [_clean(v) if isinstance(v, dict) else v for v in value]
-        out[key] = value
-    return out
 
 
 def _status_fields(status: Any) -> dict[str, Any]:
