@@ -123,6 +123,7 @@ class CardPublic(BaseModel):
     created_by: str
     created_at: str
     entries: list[CardEntry]
+    next_index: int | None = None
 
 
 class FlightCreate(_In):

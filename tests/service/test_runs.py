@@ -45,6 +45,13 @@ def test_card_entry_run_and_one_entry_at_a_time(api: Api) -> None:
     assert r.status_code in (409, 422)
     card = api.get("/cards/first-flight").json()
     assert card["entries"][4]["last_run_id"] == run["id"] and card["entries"][4]["last_run_state"] == "planned"
+    assert card["next_index"] == 0
+    services = api.client.app.state.services
+    api.post("/abort")
+    first = api.post("/runs", json={"card_id": "first-flight", "card_index": 0}).json()["id"]
+    for state in ("uploading", "verified", "armed", "running", "completed"):
+        services.runs.transition(first, state, "director")
+    assert api.get("/cards/first-flight").json()["next_index"] == 1
 
 
 def test_wrong_states_are_409_naming_the_needed_state(api: Api) -> None:

@@ -83,5 +83,6 @@ class CardService:
             run = last.get(index)
             entries.append({"index": index, "manoeuvre_id": manoeuvre_id,
                             "last_run_id": run[0] if run else None, "last_run_state": run[1] if run else None})
+        pending = [e["index"] for e in entries if e["last_run_state"] != "completed"]
         return {"id": card.id, "name": card.name, "builtin": card.builtin, "created_by": card.created_by,
-                "created_at": card.created_at, "entries": entries}
+                "created_at": card.created_at, "entries": entries, "next_index": pending[0] if pending else None}
