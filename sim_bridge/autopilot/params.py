@@ -39,6 +39,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("HPG_TRIM_V", 10.0, "m/s", 1.0, 30.0, "trim V_TAS"),
     ParamSpec("HPG_LOOP_HZ", 100.0, "Hz", 100.0, 100.0, "control-loop / player rate (fixed in the SITL)"),
     ParamSpec("HPG_TBL_MAXB", 1048576.0, "B", 64.0, 8388608.0, "largest table file"),
+    ParamSpec("HPG_FREE_S", 0.0, "s", 0.0, 60.0,
+              "free response after the last sample: surfaces held at trim, open loop, before HOLD"),
 )
 
 

@@ -100,6 +100,7 @@ class Player:
         self.abort_reason = AbortReason.NONE
         self.command = _Surfaces()
         self.transitions: list[str] = []
+        self._free_ticks_left: int | None = None  # set while the free response after the input runs
 
     # -- commands -------------------------------------------------------------------------
     def _check_not_running(self) -> None:
@@ -142,6 +143,7 @@ class Player:
         if self.mode != FlightMode.HOLD or not envelope_ok:
             raise CommandRefused(Reason.ENVELOPE, f"vehicle not in HOLD within the outer envelope (mode {self.mode.name})")
         self.index = -1
+        self._free_ticks_left = None
         self.abort_reason = AbortReason.NONE
         self.mode = FlightMode.MANOEUVRE
         self._set_state(PlayerState.RUNNING, f"start {self.table.manoeuvre_id} ({self.table.samples} samples)")
@@ -157,18 +159,31 @@ class Player:
         if was_active:
             self.abort_reason = reason
             self.index = -1
+            self._free_ticks_left = None
             self._set_state(PlayerState.ABORTED, f"abort ({reason.name})")
         return was_active
 
     # -- control loop ---------------------------------------------------------------------
-    def tick(self, aircraft: AircraftState, *, rate_limit_deg_s: float) -> SurfaceCommand:
-        """Advance one control-loop period and return the surface command for it."""
+    def tick(self, aircraft: AircraftState, *, rate_limit_deg_s: float, free_response_s: float = 0.0) -> SurfaceCommand:
+        """Advance one control-loop period and return the surface command for it.
+
+        After the last sample the surfaces stay at trim, open loop, for ``free_response_s``
+        seconds (the aircraft's free response is what system identification separates the
+        derivatives with); only then is the manoeuvre COMPLETED and the recovery autopilot
+        takes over. An abort during that time ends it like any other abort.
+        """
         max_step = rate_limit_deg_s * self.dt_s
         if self.mode == FlightMode.MANOEUVRE and self.state == PlayerState.RUNNING and self.table is not None:
-            self.index += 1
-            row = self.table.deflections_deg[self.index]
-            self.command = _Surfaces(float(row[0]), float(row[1]), float(row[2]))
-            if self.index == self.table.samples - 1:
+            if self._free_ticks_left is None:
+                self.index += 1
+                row = self.table.deflections_deg[self.index]
+                self.command = _Surfaces(float(row[0]), float(row[1]), float(row[2]))
+                if self.index == self.table.samples - 1:
+                    self._free_ticks_left = max(0, round(free_response_s / self.dt_s))
+            else:
+                self._free_ticks_left -= 1
+            if self._free_ticks_left == 0:
+                self._free_ticks_left = None
                 self.mode = FlightMode.HOLD
                 self._on_hold()
                 self.index = -1

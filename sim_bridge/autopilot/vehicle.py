@@ -357,7 +357,8 @@ class VehicleCore:
             elif self.player.state == PlayerState.RUNNING and (reason := self.envelope_reason()) != AbortReason.NONE:
                 self.abort(reason)
                 self.status_text(f"abort: V_TAS {self.aircraft.v_tas_m_s:.2f} m/s {reason.name}", severity="warning")
-        self.command = self.player.tick(self.aircraft, rate_limit_deg_s=self.params["HPG_RATE_LIM"])
+        self.command = self.player.tick(self.aircraft, rate_limit_deg_s=self.params["HPG_RATE_LIM"],
+                                       free_response_s=self.params["HPG_FREE_S"])
         self.aircraft = self.sim.step(self.command)
         self.tick += 1
         self.report_player()

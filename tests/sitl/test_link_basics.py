@@ -128,7 +128,8 @@ def test_parameter_protocol(vehicle_factory, gcs_factory):
     values = {m.param_id: m for m in gcs.messages("PARAM_VALUE")}
     expected = {"HPG_VS": 6.5, "HPG_VOMIN": 9.1, "HPG_VOMAX": 11.0, "HPG_VNE": 14.5, "HPG_OUT_MARG": 0.5,
                 "HPG_GCS_TMO": 3.0, "HPG_RATE_LIM": 30.0, "HPG_LIM_STAB": 15.0, "HPG_LIM_AIL": 15.0,
-                "HPG_LIM_RUD": 15.0, "HPG_TRIM_V": 10.0, "HPG_LOOP_HZ": 100.0, "HPG_TBL_MAXB": 1048576.0}
+                "HPG_LIM_RUD": 15.0, "HPG_TRIM_V": 10.0, "HPG_LOOP_HZ": 100.0, "HPG_TBL_MAXB": 1048576.0,
+                "HPG_FREE_S": 0.0}
     assert set(values) == set(expected)
     for name, value in expected.items():
         assert values[name].param_value == pytest.approx(value, rel=1e-6)
