@@ -112,9 +112,10 @@ def test_approve_upload_verify_arm_start_complete_recorded(sitl_api: Api) -> Non
     assert topics.get("/mavlink/raw", 0) > 500
     assert any(b"manoeuvre.start" in e for e in events) and any(b"manoeuvre.end" in e for e in events)
     # every command sent to the vehicle is in the audit log
-    commands = [e["detail"].get("command") for e in api.get("/audit", params={"action": "vehicle.command_sent",
-                                                                              "limit": 1000}).json()]
+    sent = api.get("/audit", params={"action": "vehicle.command_sent", "limit": 1000}).json()
+    commands = {e["detail"].get("command"): e["actor"] for e in sent}
     assert {"VERIFY", "ARM", "START"} <= set(commands)
+    assert commands["START"] == "director"  # who caused it
 
 
 def test_over_strong_stabiliser_input_is_aborted_by_the_envelope_watch(sitl_api: Api) -> None:
@@ -149,6 +150,9 @@ def test_over_strong_stabiliser_input_is_aborted_by_the_envelope_watch(sitl_api:
     assert rules.v_s_m_s + 1.0 < min(after) and max(after) < rules.v_ne_m_s - 1.0, (min(after), max(after))
     entries = api.get("/audit", params={"action": "envelope.abort"}).json()
     assert entries and entries[0]["actor"] == "envelope"
+    aborts = [e for e in api.get("/audit", params={"action": "vehicle.command_sent", "limit": 1000}).json()
+              if e["detail"].get("command") == "ABORT"]
+    assert aborts and all(e["actor"] == "envelope" for e in aborts)
 
 
 def test_start_refused_when_prestart_checks_fail_names_the_check(tmp_path, tokens) -> None:

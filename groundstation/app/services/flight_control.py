@@ -64,6 +64,7 @@ class FlightControl:
         self.rules = rules or EnvelopeRules()
         self.abort_timeout_s = abort_timeout_s
         self._audit_sink: Any = None
+        self._actor = "system"  # who caused the vehicle traffic now being audited
         self.client = VehicleClient(link, audit=self._vehicle_audit)
         self.channel_map: Any = None
         channels = self._read_channel_map() if read_channel_map else None
@@ -159,6 +160,7 @@ class FlightControl:
         if getattr(table, "content_hash", content_hash) != content_hash:
             raise VehicleRefused("table content hash differs from the approved definition", check="content_hash")
         self._ensure_channel_map()
+        self._actor = actor
         try:
             report = self.client.upload_table(table)
         except LinkLost as exc:
@@ -195,9 +197,11 @@ class FlightControl:
             raise VehicleRefused(str(exc), check="link") from exc
 
     def arm(self, *, actor: str) -> None:
+        self._actor = actor
         self._command("arm", self.client.arm)
 
     def start(self, *, actor: str) -> None:
+        self._actor = actor
         self.monitor.arm()  # watch from the first sample on
         try:
             self._command("start", self.client.start)
@@ -208,6 +212,7 @@ class FlightControl:
                     manoeuvre_id=self._loaded_manoeuvre_id)
 
     def abort(self, reason: str, *, actor: str) -> AbortOutcome:
+        self._actor = actor
         handle = self.client.send_abort(reason_code=20, timeout_s=self.abort_timeout_s)
         acked = handle.wait(self.abort_timeout_s + 1.0)
         self.monitor.disarm()
@@ -268,6 +273,7 @@ class FlightControl:
     def _on_envelope_abort(self, status: Any) -> None:
         # receive thread: the abort leaves first, the bookkeeping follows on the worker
         self.client.send_abort(reason_code=20, timeout_s=self.abort_timeout_s)
+        self._actor = "envelope"
         self._events.put(("envelope_abort", (status,)))
 
     def _on_alert(self, alert: Any, status: Any) -> None:
@@ -276,7 +282,7 @@ class FlightControl:
     def _vehicle_audit(self, event: str, **fields: Any) -> None:
         sink = self._audit_sink
         if sink is not None:
-            sink.vehicle_callback()(event, **fields)
+            sink.vehicle_callback(self._actor)(event, **fields)
         self._event("info", f"command.{event}", event, **{k: v for k, v in fields.items() if _plain(v)})
 
     # -- worker ----------------------------------------------------------------------------------
