@@ -11,7 +11,8 @@ import pytest
 
 from groundstation.envelope import EnvelopeMonitor, EnvelopeRules
 from groundstation.vehicle import (
-    CMD_ABORT, CommandRefused, VehicleClient, VehicleError, failed_checks, ftp_crc32_variants, prestart_checks,
+    CMD_ABORT, CommandRefused, LinkLost, VehicleClient, VehicleError, failed_checks, ftp_crc32_variants,
+    prestart_checks,
 )
 from groundstation.cli.vehicle import load_approved_table
 from telemetry.mavlink import mavlink
@@ -181,3 +182,25 @@ def test_over_strong_stabiliser_input_is_aborted_inside_the_tolerance(gcs_link):
     assert "V_TAS" in status.abort_reason
     after = [v for t, v in v_tas if t > t_abort]
     assert rules.v_s_m_s < min(after) and max(after) < rules.v_ne_m_s, (min(after), max(after))
+
+
+def test_no_ack_means_link_lost_after_the_retries(sitl):
+    relay = LossyUdpRelay(sitl.local_address, drop=lambda m: m.get_type() == "COMMAND_LONG")
+    link = connect(relay.address)
+    audit = AuditLog()
+    try:
+        with VehicleClient(link, audit=audit, command_timeout_s=0.2, command_retries=2,
+                           abort_resend_s=0.05) as client:
+            with pytest.raises(LinkLost, match="no COMMAND_ACK for ARM after 3 tries"):
+                client.arm()
+            with pytest.raises(LinkLost, match="no COMMAND_ACK for ABORT after"):
+                client.abort(timeout_s=0.5)
+            handle = client._abort
+            assert handle is not None and not handle.acked.is_set() and handle.sends >= 5
+        arm = [f["confirmation"] for e, f in audit.events if e == "command_sent" and f["command"] == "ARM"]
+        assert arm == [0, 1, 2]
+        assert "abort_unacked" in audit.names()
+        assert len(relay.dropped) >= 3 + handle.sends
+    finally:
+        link.close()
+        relay.close()
