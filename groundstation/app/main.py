@@ -49,10 +49,11 @@ def _on_startup(services: Services) -> None:
             services.vehicle.abort("service restart", actor="system")
         except Exception:
             logger.exception("abort after restart failed")
-    flight = services.flights.resume_after_restart()
+    flight, repaired = services.flights.resume_after_restart()
     rules = getattr(services.vehicle, "rules", None) or services.settings.envelope_rules()
     services.audit.record("system", "service.start", result="ok",
                           recovered_runs=[r.id for r in recovered], open_flight=flight.id if flight else None,
+                          repaired_recordings=repaired,
                           vehicle_mode=services.settings.vehicle_mode,
                           envelope_rules=rules.to_dict() if rules is not None else None)
     if rules is not None:

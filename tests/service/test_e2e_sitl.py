@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import io
-import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
+import httpx
 import pytest
 from conftest import Api, TestClient
 from mcap.reader import make_reader
@@ -15,6 +20,15 @@ from groundstation.app.core.config import Settings
 from groundstation.app.main import create_app
 
 pytestmark = pytest.mark.timeout(90)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
 
 
 def wait_state(api: Api, run_id: int, states: set[str], timeout_s: float = 30.0) -> dict:
@@ -185,25 +199,74 @@ def test_start_refused_when_prestart_checks_fail_names_the_check(tmp_path, token
         assert "START" not in sent
 
 
-def test_restart_mid_flight_fails_the_run_and_aborts_the_vehicle(sitl_settings, tokens) -> None:
-    with TestClient(create_app(sitl_settings)) as client:
-        api = Api(client, tokens)
-        api.post("/flights", json={"name": "FT"})
-        run_id = api.post("/runs", json={"manoeuvre_id": "rud-doublet-short-left"}).json()["id"]
-        assert api.post(f"/runs/{run_id}/upload").json()["state"] == "verified"
-        assert api.post(f"/runs/{run_id}/arm").json()["state"] == "armed"
-    with TestClient(create_app(sitl_settings)) as client:
-        api = Api(client, tokens)
-        run = api.get(f"/runs/{run_id}").json()
-        assert run["state"] == "failed" and run["interrupted"] and run["reason"] == "interrupted by service restart"
-        flight = api.get("/flights/1").json()
-        assert flight["state"] == "open" and flight["recording"]["files"] == ["flight-1.mcap", "flight-1-1.mcap"]
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:
-            sent = [e["detail"].get("command") for e in
-                    api.get("/audit", params={"action": "vehicle.command_sent", "limit": 1000}).json()]
-            if "ABORT" in sent:
-                break
-            time.sleep(0.1)
-        assert "ABORT" in sent
-        json.dumps(run)
+def _serve(data, port: int, log_path):
+    log = open(log_path, "ab")
+    proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "serve", "--data", str(data),
+                             "--port", str(port)], cwd=REPO, env={**os.environ, "MAVLINK20": "1"},
+                            stdout=log, stderr=subprocess.STDOUT)
+    log.close()
+    deadline = time.monotonic() + 40
+    while True:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=1.0).json()["vehicle_link"]:
+                return proc
+        except httpx.TransportError:
+            pass
+        assert proc.poll() is None, log_path.read_text()
+        assert time.monotonic() < deadline, "service did not come up"
+        time.sleep(0.2)
+
+
+def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(tmp_path) -> None:
+    """SIGKILL the real `hapgs serve` while a manoeuvre runs, start it again on the same data."""
+    data = tmp_path / "data"
+    token = subprocess.run([sys.executable, "-m", "groundstation.cli", "token", "create", "--role", "director",
+                            "--name", "dana", "--data", str(data)], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.strip()
+    headers = {"Authorization": f"Bearer {token}"}
+    port = free_port()
+    base = f"http://127.0.0.1:{port}/api/v1"
+    proc = _serve(data, port, tmp_path / "serve.log")
+    try:
+        with httpx.Client(base_url=base, headers=headers, timeout=30) as c:
+            c.post("/flights", json={"name": "FT-crash"})
+            run_id = c.post("/runs", json={"manoeuvre_id": "rud-doublet-long-left"}).json()["id"]
+            assert c.post(f"/runs/{run_id}/upload").json()["state"] == "verified"
+            assert c.post(f"/runs/{run_id}/arm").json()["state"] == "armed"
+            started = c.post(f"/runs/{run_id}/start")
+            assert started.json()["state"] == "running", started.text
+            time.sleep(2.0)  # mid-manoeuvre (10 s long)
+            before = c.get("/audit", params={"limit": 1000}).json()
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    proc = _serve(data, port, tmp_path / "serve.log")
+    try:
+        with httpx.Client(base_url=base, headers=headers, timeout=30) as c:
+            run = c.get(f"/runs/{run_id}").json()
+            assert run["state"] == "failed" and run["interrupted"] and run["reason"] == "interrupted by service restart"
+            after = c.get("/audit", params={"limit": 1000}).json()
+            assert {e["id"] for e in before} <= {e["id"] for e in after}  # nothing lost
+            start = next(e for e in after if e["action"] == "service.start")
+            assert start["detail"]["recovered_runs"] == [run_id]
+            assert start["detail"]["repaired_recordings"][0]["file"] == "flight-1.mcap"
+            assert start["detail"]["repaired_recordings"][0]["repaired"] is True
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:  # the restarted service aborts whatever the vehicle does
+                sent = [e for e in c.get("/audit", params={"action": "vehicle.command_sent"}).json()
+                        if e["detail"].get("command") == "ABORT"]
+                if sent:
+                    break
+                time.sleep(0.1)
+            assert sent and sent[0]["actor"] == "system"
+            flight = c.post("/flights/1/close").json()
+            assert flight["recording"]["files"] == ["flight-1.mcap", "flight-1-1.mcap"]
+            blob = c.get("/flights/1/recording", params={"segment": 0}).content
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+    reader = make_reader(io.BytesIO(blob))  # the killed segment is a complete, indexed MCAP again
+    assert reader.get_summary() is not None
+    events = [m.data for _, ch, m in reader.iter_messages() if ch.topic == "/events"]
+    assert any(b"manoeuvre.start" in e for e in events)
+    assert {m.name for m in reader.iter_metadata()} >= {"flight"}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -74,12 +75,41 @@ class FlightService:
         self._start_segment(flight)
         return self.get(flight.id)
 
-    def resume_after_restart(self) -> FlightRow | None:
-        """Start a new recording segment for a flight left open by a previous process."""
+    def resume_after_restart(self) -> tuple[FlightRow | None, list[dict[str, Any]]]:
+        """Repair the segments a killed process left unfinished, then start a new segment.
+
+        Returns the open flight (or ``None``) and one report per repaired segment.
+        """
         flight = self.open_flight()
-        if flight is not None:
-            self._start_segment(flight)
-        return flight
+        repaired: list[dict[str, Any]] = []
+        if flight is None:
+            return None, repaired
+        for name in flight.recording_files:
+            report = self._repair(self._dir / name)
+            if report is not None:
+                repaired.append(report)
+        self._start_segment(flight)
+        return self.get(flight.id), repaired
+
+    @staticmethod
+    def _repair(path: Path) -> dict[str, Any] | None:
+        """Rewrite a truncated MCAP (no summary) into a complete one in place; ``None`` if intact."""
+        if not path.exists():
+            return None
+        from telemetry.recover import recover_mcap
+
+        tmp = path.with_suffix(".recovering.mcap")
+        try:
+            report = recover_mcap(path, tmp)
+        except Exception as exc:  # keep the original bytes whatever happens
+            tmp.unlink(missing_ok=True)
+            return {"file": path.name, "repaired": False, "error": str(exc)}
+        if report.was_complete:
+            tmp.unlink(missing_ok=True)
+            return None
+        os.replace(tmp, path)
+        return {"file": path.name, "repaired": True, "messages": report.messages, "bytes_lost": report.bytes_lost,
+                "stopped_because": report.stopped_because}
 
     def close(self, operator: Operator, flight_id: int) -> FlightRow:
         flight = self.get(flight_id)
