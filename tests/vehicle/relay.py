@@ -29,6 +29,8 @@ class LossyUdpRelay:
         self._codec = new_codec(0, 0)
         self.dropped: list[Any] = []
         self.forwarded = 0
+        #: When true, nothing from the vehicle reaches the ground station (a telemetry blackout).
+        self.block_vehicle = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="lossy-relay", daemon=True)
         self._thread.start()
@@ -51,7 +53,7 @@ class LossyUdpRelay:
                         continue
                     self._back.sendto(data, self.upstream)
                     self.forwarded += 1
-                elif self._gcs is not None:
+                elif self._gcs is not None and not self.block_vehicle:
                     self._front.sendto(data, self._gcs)
 
     def close(self) -> None:

@@ -204,3 +204,37 @@ def test_no_ack_means_link_lost_after_the_retries(sitl):
     finally:
         link.close()
         relay.close()
+
+
+def test_telemetry_blackout_mid_manoeuvre_aborts(sitl):
+    relay = LossyUdpRelay(sitl.local_address, drop=lambda m: False)
+    link = connect(relay.address)
+    rules = EnvelopeRules()
+    try:
+        with VehicleClient(link) as client:
+            aborts = []
+            with EnvelopeMonitor(link, rules, on_abort=lambda s: aborts.append((s, client.send_abort()))) as monitor:
+                report = client.upload_table(load_approved_table("rud-doublet-long-left"))  # 10 s
+                client.verify(report)
+                client.arm()
+                monitor.arm()
+                client.start()
+                client.wait_player_state("RUNNING", timeout_s=2.0)
+                time.sleep(0.5)
+                assert not aborts
+                relay.block_vehicle = True  # the downlink dies; our uplink still works
+                t_block = time.monotonic()
+                deadline = t_block + 3.0
+                while not aborts and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                assert aborts, "telemetry loss did not abort"
+                status, _ = aborts[0]
+                assert status.abort_reason.startswith("telemetry lost")
+                assert time.monotonic() - t_block >= rules.telemetry_timeout_s  # not before the timeout
+                deadline = time.monotonic() + 2.0
+                while sitl.core.player.state.name != "ABORTED" and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                assert sitl.core.player.state.name == "ABORTED"  # the vehicle got it, unacked on our side
+    finally:
+        link.close()
+        relay.close()
