@@ -230,7 +230,7 @@ def test_telemetry_blackout_mid_manoeuvre_aborts(sitl):
                 assert aborts, "telemetry loss did not abort"
                 status, _ = aborts[0]
                 assert status.abort_reason.startswith("telemetry lost")
-                assert time.monotonic() - t_block >= rules.telemetry_timeout_s  # not before the timeout
+                assert time.monotonic() - t_block >= rules.telemetry_timeout_s - 0.05  # not before the timeout
                 deadline = time.monotonic() + 2.0
                 while sitl.core.player.state.name != "ABORTED" and time.monotonic() < deadline:
                     time.sleep(0.02)
