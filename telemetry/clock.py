@@ -14,8 +14,9 @@ A vehicle timestamp that jumps back by more than a second (reboot) restarts the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["ClockOffset", "OffsetEstimator"]
+__all__ = ["ClockOffset", "OffsetEstimator", "VehicleClocks"]
 
 _WINDOW_NS = 10_000_000_000
 _REBOOT_JUMP_NS = 1_000_000_000
@@ -98,3 +99,63 @@ class OffsetEstimator:
         best = min(mins)
         spread = (self._max_seen - best) if self._max_seen is not None else 0
         return ClockOffset(best, spread, "timestamps", self._timestamp_samples)
+
+
+_UNIX_TIME_NS = 10**18  # larger vehicle times are Unix time_usec, not time since boot
+
+
+class VehicleClocks:
+    """Vehicle timestamps of every sender and their offset estimators (the decode thread owns it)."""
+
+    def __init__(self) -> None:
+        self._time_field: dict[str, str | None] = {}
+        self._last: dict[tuple[int, int, str], int] = {}
+        self._clocks: dict[tuple[int, int], OffsetEstimator] = {}
+        self._primary: tuple[int, int] | None = None
+        self._pending: set[int] = set()
+
+    def observe(self, msg: Any, name: str, key: tuple[int, int], recv_ns: int) -> tuple[int | None, bool]:
+        """``(vehicle_ns, went_backwards)`` of a message from ``time_boot_ms``/``time_usec``."""
+        field = self._time_field.get(name, "")
+        if field == "":
+            names = getattr(msg, "_fieldnames", ())
+            field = "time_boot_ms" if "time_boot_ms" in names else "time_usec" if "time_usec" in names else None
+            self._time_field[name] = field
+        if field is None:
+            return None, False
+        raw = getattr(msg, field)
+        vehicle_ns = raw * 1_000_000 if field == "time_boot_ms" else raw * 1000
+        tkey = (key[0], key[1], name)
+        previous = self._last.get(tkey)
+        self._last[tkey] = vehicle_ns
+        if vehicle_ns and vehicle_ns < _UNIX_TIME_NS:
+            self._clock(key).add_timestamp(vehicle_ns, recv_ns)
+        return vehicle_ns, previous is not None and vehicle_ns < previous
+
+    def expect_reply(self, ts1_ns: int) -> None:
+        """Remember a TIMESYNC request we sent with ``ts1``."""
+        self._pending.add(ts1_ns)
+
+    def forget_request(self, ts1_ns: int) -> None:
+        """Drop an unanswered TIMESYNC request."""
+        self._pending.discard(ts1_ns)
+
+    def add_timesync_reply(self, key: tuple[int, int], ts1_ns: int, tc1_ns: int, recv_ns: int) -> None:
+        """Use a TIMESYNC reply if it answers one of our requests."""
+        if ts1_ns in self._pending:
+            self._pending.discard(ts1_ns)
+            self._clock(key).add_timesync(ts1_ns, tc1_ns, recv_ns)
+
+    def estimate(self, source: tuple[int, int] | None = None) -> ClockOffset | None:
+        """Offset of ``source`` (default: the first sender with a timestamp)."""
+        key = source or self._primary
+        clock = self._clocks.get(key) if key else None
+        return clock.estimate() if clock else None
+
+    def _clock(self, key: tuple[int, int]) -> OffsetEstimator:
+        clock = self._clocks.get(key)
+        if clock is None:
+            clock = self._clocks[key] = OffsetEstimator()
+            if self._primary is None:
+                self._primary = key
+        return clock

@@ -32,9 +32,11 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from telemetry.clock import ClockOffset, OffsetEstimator
+from telemetry.clock import ClockOffset, VehicleClocks
 from telemetry.link_api import ReceivedMessage, Unsubscribe
 from telemetry.link_stats import LinkStats, SourceStats
+from telemetry.pending import LinkTimeout, PendingMessage
+from telemetry.sequence import SequenceTracker
 from telemetry.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink, new_codec
 from telemetry.transports import (
     ConnectionStringError,
@@ -63,10 +65,6 @@ _BAD_DATA = mavlink.MAVLink_bad_data
 _UNKNOWN = mavlink.MAVLink_unknown
 _TIMESYNC = mavlink.MAVLink_timesync_message
 _COMPACT_AT = 1 << 16
-
-
-class LinkTimeout(TimeoutError):
-    """No matching message arrived within the timeout."""
 
 
 def open_link(
@@ -117,13 +115,9 @@ class MavlinkLink:
         self._by_type: dict[str, int] = {}
         self._unknown_by_id: dict[int, int] = {}
         # per source: [packets, lost, duplicates, reordered, time_backwards, last_seq], seen-bitmap
-        self._sources: dict[tuple[int, int], list[int]] = {}
-        self._seen: dict[tuple[int, int], bytearray] = {}
-        self._last_vtime: dict[tuple[int, int, str], int] = {}
-        self._time_field: dict[str, str | None] = {}
-        self._clocks: dict[tuple[int, int], OffsetEstimator] = {}
-        self._primary: tuple[int, int] | None = None
-        self._pending_sync: dict[int, int] = {}
+        self._sequences = SequenceTracker()
+        self._sources = self._sequences.sources  # [packets, lost, duplicates, reordered, time_backwards, last_seq]
+        self._vclocks = VehicleClocks()
         self._flush_requests: queue.SimpleQueue[threading.Event] = queue.SimpleQueue()
         self._batched = bool(getattr(transport, "batched", False))
         self._flush_tokens: dict[int, threading.Event] = {}
@@ -291,9 +285,7 @@ class MavlinkLink:
 
     def clock_offset(self, source: tuple[int, int] | None = None) -> ClockOffset | None:
         """Estimated ``utc_ns − vehicle_ns`` of ``source`` (default: the first timed sender)."""
-        key = source or self._primary
-        estimator = self._clocks.get(key) if key else None
-        return estimator.estimate() if estimator else None
+        return self._vclocks.estimate(source)
 
     def sync_clock(self, *, timeout_s: float = 1.0, rounds: int = 3) -> ClockOffset:
         """Run TIMESYNC round trips and return the refined offset.
@@ -303,13 +295,13 @@ class MavlinkLink:
         answered = 0
         for _ in range(rounds):
             ts1 = time.time_ns()
-            self._pending_sync[ts1] = 0
+            self._vclocks.expect_reply(ts1)
             self.send(mavlink.MAVLink_timesync_message(0, ts1))
             try:
                 self.wait_for("TIMESYNC", timeout_s=timeout_s, condition=lambda m, ts1=ts1: m.tc1 != 0 and m.ts1 == ts1)
                 answered += 1
             except LinkTimeout:
-                self._pending_sync.pop(ts1, None)
+                self._vclocks.forget_request(ts1)
         offset = self.clock_offset()
         if not answered or offset is None or offset.method != "timesync":
             raise LinkTimeout(f"no TIMESYNC answer within {timeout_s:g} s")
@@ -504,8 +496,10 @@ class MavlinkLink:
         else:
             header = msg._header
             seq, key = header.seq, (header.srcSystem, header.srcComponent)
-        duplicate = self._track_sequence(key, seq)
-        vehicle_ns = self._vehicle_time(msg, name, key, recv_ns)
+        duplicate = self._sequences.track(key, seq)
+        vehicle_ns, backwards = self._vclocks.observe(msg, name, key, recv_ns)
+        if backwards:
+            self._sources[key][4] += 1
         if kind is _TIMESYNC:
             self._on_timesync(msg, key, recv_ns)
         received = ReceivedMessage(msg, recv_ns, bytes(msg._msgbuf), vehicle_ns, duplicate)
@@ -528,64 +522,6 @@ class MavlinkLink:
         self._c["callback_errors"] += 1
         _log.exception("subscriber %r failed on %s", callback, received.msg._type)
 
-    def _track_sequence(self, key: tuple[int, int], seq: int) -> bool:
-        counters = self._sources.get(key)
-        if counters is None:
-            self._sources[key] = [1, 0, 0, 0, 0, seq]
-            seen = self._seen[key] = bytearray(256)
-            seen[seq] = 1
-            return False
-        counters[0] += 1
-        seen = self._seen[key]
-        step = (seq - counters[5]) & 0xFF
-        if step == 1:
-            seen[seq] = 1
-            counters[5] = seq
-            return False
-        if step == 0:
-            counters[2] += 1
-            return True
-        if step < 128:
-            last = counters[5]
-            for skipped in range(last + 1, last + step):
-                seen[skipped & 0xFF] = 0
-            seen[seq] = 1
-            counters[1] += step - 1
-            counters[5] = seq
-            return False
-        if seen[seq]:  # an older frame we already had
-            counters[2] += 1
-            return True
-        seen[seq] = 1
-        counters[3] += 1
-        if counters[1]:
-            counters[1] -= 1
-        return False
-
-    def _vehicle_time(self, msg: Any, name: str, key: tuple[int, int], recv_ns: int) -> int | None:
-        field = self._time_field.get(name, "")
-        if field == "":
-            names = getattr(msg, "_fieldnames", ())
-            field = "time_boot_ms" if "time_boot_ms" in names else "time_usec" if "time_usec" in names else None
-            self._time_field[name] = field
-        if field is None:
-            return None
-        raw = getattr(msg, field)
-        vehicle_ns = raw * 1_000_000 if field == "time_boot_ms" else raw * 1000
-        tkey = (key[0], key[1], name)
-        previous = self._last_vtime.get(tkey)
-        if previous is not None and vehicle_ns < previous:
-            self._sources[key][4] += 1
-        self._last_vtime[tkey] = vehicle_ns
-        if vehicle_ns and vehicle_ns < 10**18:  # since boot, not a Unix time_usec
-            clock = self._clocks.get(key)
-            if clock is None:
-                clock = self._clocks[key] = OffsetEstimator()
-                if self._primary is None:
-                    self._primary = key
-            clock.add_timestamp(vehicle_ns, recv_ns)
-        return vehicle_ns
-
     def _on_timesync(self, msg: Any, key: tuple[int, int], recv_ns: int) -> None:
         if msg.tc1 == 0:  # a request: answer with our time
             try:
@@ -593,48 +529,7 @@ class MavlinkLink:
             except LinkError:
                 pass
             return
-        if self._pending_sync.pop(msg.ts1, None) is None:
-            return
-        clock = self._clocks.get(key)
-        if clock is None:
-            clock = self._clocks[key] = OffsetEstimator()
-            self._primary = self._primary or key
-        clock.add_timesync(msg.ts1, msg.tc1, recv_ns)
-
-
-class PendingMessage:
-    """A message :meth:`MavlinkLink.expect` is waiting for."""
-
-    def __init__(self, message_type: str | Iterable[str], condition: Callable[[Any], bool] | None) -> None:
-        self._type = message_type if isinstance(message_type, str) else "/".join(message_type)
-        self._condition = condition
-        self._found: list[ReceivedMessage] = []
-        self._event = threading.Event()
-        self._unsubscribe: Unsubscribe = lambda: None
-
-    def _offer(self, received: ReceivedMessage) -> None:
-        if self._found:
-            return
-        if self._condition is None or self._condition(received.msg):
-            self._found.append(received)
-            self._event.set()
-            self._unsubscribe()
-
-    def __enter__(self) -> "PendingMessage":
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        return None
-
-    def result(self, *, timeout_s: float) -> ReceivedMessage:
-        """The message, or :class:`LinkTimeout` after ``timeout_s`` seconds."""
-        try:
-            if not self._event.wait(timeout_s):
-                condition = "matching the condition " if self._condition else ""
-                raise LinkTimeout(f"no {self._type} {condition}within {timeout_s:g} s")
-        finally:
-            self._unsubscribe()
-        return self._found[0]
+        self._vclocks.add_timesync_reply(key, msg.ts1, msg.tc1, recv_ns)
 
 
 def _without(callbacks: tuple[Callable[..., None], ...], callback: Callable[..., None]) -> tuple[Callable[..., None], ...]:

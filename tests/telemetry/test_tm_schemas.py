@@ -13,7 +13,7 @@ from telemetry.schemas import array_codec, event_codec, mavlink_codec
 
 MODULES = ["link", "transports", "clock", "link_stats", "channels", "stream", "schemas", "recorder", "recover",
            "mcap_io", "mcap_index", "mcap_writer", "reading", "export", "synthetic", "rerun_view", "replay",
-           "udp_pump", "recording_errors"]
+           "udp_pump", "recording_errors", "sequence", "pending"]
 
 
 def _random_args(cls, rng):
