@@ -138,18 +138,31 @@ def ingest_record(rate: float, seconds: float, workdir: Path) -> dict[str, float
 
 
 def bench_sustained(baseline: float, runs: int, workdir: Path, seconds: float) -> tuple[float, list[dict[str, float]]]:
-    """Highest zero-loss paced rate (steps of 10 % of the baseline), median over runs."""
+    """Highest zero-loss paced rate in steps of 5 % of the baseline, median over runs.
+
+    A rate passes when nothing is lost and the backlog left when the sender stops drains in
+    under a second (so the path really keeps up, not just buffers). Starts at 50 % and walks
+    up while passing, down while failing.
+    """
     best_rates, trials = [], []
     for _ in range(runs):
-        best = 0.0
-        for fraction in (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2):
+        fraction, best, direction = 0.5, 0.0, 0
+        while 0.05 <= fraction <= 1.0:
             rate = round(baseline * fraction, -2)
             result = ingest_record(rate, seconds, workdir)
             trials.append(result)
-            # zero loss *and* kept up: the backlog after the sender stopped is under a second
-            if result["lost"] == 0 and result["backlog_s"] < 1.0:
-                best = rate
-                break
+            ok = result["lost"] == 0 and result["backlog_s"] < 1.0
+            if ok:
+                best = max(best, rate)
+                if direction < 0:
+                    break
+                direction = 1
+                fraction += 0.05
+            else:
+                if direction > 0:
+                    break
+                direction = -1
+                fraction -= 0.05
         best_rates.append(best)
     return statistics.median(best_rates), trials
 
@@ -218,8 +231,12 @@ def main() -> int:
               f" load {os.getloadavg()[0]:.1f}", flush=True)
         baseline = bench_baseline(runs)
         print(f"1. baseline pymavlink parse_buffer: {baseline:,.0f} msg/s", flush=True)
-        sustained, trials = bench_sustained(baseline, max(1, runs // 2), workdir, seconds=3.0 if args.quick else 5.0)
-        print(f"2. ingest+record sustained zero-loss rate: {sustained:,.0f} msg/s = {sustained / baseline:.2f} x baseline (goal >= 0.5)")
+        sustained, trials = bench_sustained(baseline, runs, workdir, seconds=3.0 if args.quick else 5.0)
+        after = bench_baseline(runs)  # the machine is shared: measure again and use both
+        baseline_both = statistics.median([baseline, after])
+        print(f"   baseline again after the ingest runs: {after:,.0f} msg/s (mean of both {baseline_both:,.0f})")
+        print(f"2. ingest+record sustained zero-loss rate (median of {runs} searches): {sustained:,.0f} msg/s"
+              f" = {sustained / baseline_both:.2f} x baseline (goal >= 0.5)")
         for t in trials:
             print(f"     tried {t['rate']:>8,.0f} msg/s: lost {t['lost']:.0f}, backlog {t['backlog_s']:.2f} s, "
                   f"throughput {t['throughput']:,.0f} msg/s, max queue {t['max_queue']:.0f}")
