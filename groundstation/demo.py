@@ -276,7 +276,8 @@ def run_demo(
     rerun: Sequence[str] | None = None,
     progress: Progress = print,
     start_timeout_s: float = 90.0,
-    post_s: float = 8.0,
+    free_response_s: float = 8.0,
+    post_s: float = 2.0,
 ) -> DemoResult:
     """Fly a card against the SITL through the service and write every product of a test flight.
 
@@ -296,8 +297,12 @@ def run_demo(
         Receives one line per step.
     start_timeout_s : float
         How long a run may wait for its pre-start checks, s.
+    free_response_s : float
+        Set on the autopilot as ``HPG_FREE_S`` (over MAVLink PARAM_SET): after each input the
+        surfaces stay at trim, open loop, this long before the recovery autopilot takes over,
+        so the figures show the free response as the paper's do, s.
     post_s : float
-        Seconds of response kept after each manoeuvre in the slices and plots, s.
+        Seconds kept after the end of each run in the slices and plots, s.
     """
     from groundstation.app.core.config import Settings
     from groundstation.app.main import create_app
@@ -322,6 +327,7 @@ def run_demo(
     outcomes: list[dict[str, Any]] = []
     try:
         _wait_vehicle(api, timeout_s=30.0)
+        _set_free_response(service, free_response_s, progress)
         if live_mode is not None:
             live_view = _attach_live_view(service, live_mode, RerunView, progress)
         if manoeuvre_ids:
@@ -335,7 +341,7 @@ def run_demo(
         for number, body in enumerate(bodies, start=1):
             progress(f"[{number}/{len(bodies)}]")
             outcomes.append(_fly_entry(api, body, progress=progress, start_timeout_s=start_timeout_s))
-        progress(f"holding trim {post_s:.0f} s to record the last response")
+        progress(f"holding {post_s:.0f} s more to record the end of the last response")
         time.sleep(post_s)
         flight = api.ok("POST", f"/flights/{flight['id']}/close")
     finally:
@@ -372,6 +378,23 @@ def run_demo(
         progress(f"could not write {rrd}: {exc}")
         rrd = None
     return DemoResult(out, recording, rrd, export_dir, result.summary_path, tuple(final))
+
+
+def _set_free_response(service: _Service, seconds: float, progress: Progress) -> None:
+    """PARAM_SET ``HPG_FREE_S`` on the vehicle over the service's MAVLink link, confirmed by PARAM_VALUE."""
+    from telemetry.mavlink import mavlink
+
+    link = service._server.config.app.state.services.vehicle.link
+    for _attempt in range(3):
+        link.send(mavlink.MAVLink_param_set_message(1, 1, b"HPG_FREE_S", float(seconds), mavlink.MAV_PARAM_TYPE_REAL32))
+        try:
+            link.wait_for("PARAM_VALUE", timeout_s=1.0,
+                          condition=lambda m: m.param_id == "HPG_FREE_S" and abs(m.param_value - seconds) < 1e-6)
+        except TimeoutError:
+            continue
+        progress(f"autopilot HPG_FREE_S = {seconds:g} s (free response after each input)")
+        return
+    raise DemoError("the autopilot did not confirm HPG_FREE_S")
 
 
 def _attach_live_view(service: _Service, mode: Any, view_cls: Any, progress: Progress) -> Any:
