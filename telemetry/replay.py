@@ -18,6 +18,7 @@ from typing import Any
 from telemetry.mavlink import new_codec
 from telemetry.reading import Recording
 from telemetry.recording_errors import RecordingError
+from telemetry.transports import NoPeerError
 
 __all__ = ["replay_recording", "ReplayReport"]
 
@@ -26,12 +27,14 @@ _LEVEL_NAMES = {0: "info", 1: "debug", 2: "info", 3: "warning", 4: "error", 5: "
 
 @dataclass(frozen=True, slots=True)
 class ReplayReport:
-    """Frames replayed, flight time covered (s), frames that no longer decode, events shown."""
+    """Frames replayed, flight time covered (s), frames that no longer decode, events shown,
+    frames a listening link could not send yet (nobody had connected)."""
 
     frames: int
     duration_s: float
     undecodable: int
     events: int
+    not_sent: int = 0
 
 
 def replay_recording(
@@ -69,7 +72,7 @@ def replay_recording(
         events = rec.events() if view is not None else []
         cmap = rec.channel_map
         codec = new_codec(255, 190)
-        frames = undecodable = shown = 0
+        frames = undecodable = shown = not_sent = 0
         first_ns = last_ns = None
         wall0 = time.monotonic()
         next_progress = wall0
@@ -83,7 +86,10 @@ def replay_recording(
                 if delay > 0:
                     time.sleep(delay)
             if link is not None:
-                link.send_bytes(frame)
+                try:
+                    link.send_bytes(frame)
+                except NoPeerError:
+                    not_sent += 1
             if view is not None:
                 while shown < len(events) and events[shown].time_ns <= log_ns:
                     e = events[shown]
@@ -104,4 +110,4 @@ def replay_recording(
         if progress is not None:
             progress(frames, total)
     duration = 0.0 if first_ns is None or last_ns is None else (last_ns - first_ns) / 1e9
-    return ReplayReport(frames, duration, undecodable, shown)
+    return ReplayReport(frames, duration, undecodable, shown, not_sent)

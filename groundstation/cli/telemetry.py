@@ -62,6 +62,17 @@ def _add_rerun_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _open(open_link: Any, connection: str, **options: Any) -> Any:
+    """Open a link; a transport failure (port in use, no such device) is a user error."""
+    from groundstation.cli import UserError
+    from telemetry.transports import LinkError
+
+    try:
+        return open_link(connection, **options)
+    except LinkError as exc:
+        raise UserError(str(exc)) from exc
+
+
 def _rerun_sink(args: argparse.Namespace) -> Any:
     if not args.rerun:
         return None
@@ -79,7 +90,7 @@ def _record(args: argparse.Namespace) -> int:
 
     channel_map = ChannelMap.from_json(args.channel_map.read_bytes()) if args.channel_map else ChannelMap.protocol_default()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    link = open_link(args.mavlink, heartbeat=args.heartbeat)
+    link = _open(open_link, args.mavlink, heartbeat=args.heartbeat)
     metadata = {"flight": {"flight_id": args.flight_id, "aircraft": args.aircraft, "operator": args.operator,
                            "connection": args.mavlink, "started_utc_ns": str(time.time_ns())}}
     recorder = McapRecorder(args.out, channel_map=channel_map, metadata=metadata)
@@ -179,7 +190,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.mavlink:
         from telemetry.link import open_link
 
-        link = open_link(args.mavlink)
+        link = _open(open_link, args.mavlink)
     if view is None and link is None:
         raise ValueError("replay needs --rerun MODE and/or --mavlink CONNECTION")
     stop = threading.Event()
@@ -194,5 +205,6 @@ def _replay(args: argparse.Namespace) -> int:
         if view is not None:
             view.close()
     print(f"replayed {report.frames} frames ({report.duration_s:.1f} s of flight) from {args.recording}"
+          + (f"; {report.not_sent} not sent (nobody listening on {args.mavlink} yet)" if report.not_sent else "")
           + (f"; Rerun: {view.where}" if view is not None else ""))
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -72,6 +73,12 @@ def test_replay_into_an_rrd_and_user_errors(tmp_path):
     assert bad.returncode == 2 and "not an MCAP" in bad.stderr
     missing = _hapgs("export", str(tmp_path / "none.mcap"), "--out", str(tmp_path))
     assert missing.returncode == 2 and "Traceback" not in missing.stderr
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        busy = _hapgs("record", "--mavlink", f"udpin:127.0.0.1:{taken.getsockname()[1]}", "--out", str(tmp_path / "x.mcap"))
+    assert busy.returncode == 2 and "cannot open udpin" in busy.stderr and "Traceback" not in busy.stderr
+    nobody = _hapgs("replay", str(flight), "--mavlink", "udpin:127.0.0.1:0", "--speed", "0")
+    assert nobody.returncode == 0 and "not sent (nobody listening" in nobody.stdout
 
 
 def test_recover_cli_on_a_cut_recording(tmp_path):
