@@ -235,7 +235,7 @@ def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(t
             assert c.post(f"/runs/{run_id}/arm").json()["state"] == "armed"
             started = c.post(f"/runs/{run_id}/start")
             assert started.json()["state"] == "running", started.text
-            time.sleep(2.0)  # mid-manoeuvre (10 s long)
+            time.sleep(1.0)  # mid-manoeuvre (10 s long)
             before = c.get("/audit", params={"limit": 1000}).json()
     finally:
         proc.send_signal(signal.SIGKILL)

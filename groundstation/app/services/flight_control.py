@@ -272,8 +272,8 @@ class FlightControl:
 
     def _on_envelope_abort(self, status: Any) -> None:
         # receive thread: the abort leaves first, the bookkeeping follows on the worker
+        self._actor = "envelope"  # one assignment; the audit of the send reads it
         self.client.send_abort(reason_code=20, timeout_s=self.abort_timeout_s)
-        self._actor = "envelope"
         self._events.put(("envelope_abort", (status,)))
 
     def _on_alert(self, alert: Any, status: Any) -> None:
