@@ -100,7 +100,17 @@ class _NoVehicle(LookupError):
 
 
 def _upload(args: argparse.Namespace) -> int:
-    from groundstation.vehicle import CommandRefused, VehicleClient
+    from groundstation.vehicle import LinkLost, VehicleError
+
+    try:
+        return _upload_checked(args)
+    except (LinkLost, VehicleError) as exc:
+        print(f"hapgs: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _upload_checked(args: argparse.Namespace) -> int:
+    from groundstation.vehicle import CommandRefused, LinkLost, VehicleClient
 
     table = load_approved_table(args.manoeuvre_id, catalogue_path=args.catalogue, rate_hz=args.rate)
     link = _open(args)
@@ -114,6 +124,9 @@ def _upload(args: argparse.Namespace) -> int:
                     player = "VERIFIED"
                 except CommandRefused as exc:
                     player = f"REFUSED: {exc.reason} (reason code {exc.reason_code})"
+                except LinkLost:
+                    player = ("NO ANSWER to LOAD/VERIFY (no hapgs player on this vehicle? "
+                              "use --remote-path for a plain FTP upload)")
     finally:
         link.close()
     if args.json:
@@ -141,6 +154,16 @@ def _upload(args: argparse.Namespace) -> int:
 
 
 def _stream(args: argparse.Namespace) -> int:
+    from groundstation.vehicle import LinkLost, VehicleError
+
+    try:
+        return _stream_checked(args)
+    except (LinkLost, VehicleError) as exc:
+        print(f"hapgs: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _stream_checked(args: argparse.Namespace) -> int:
     from groundstation.envelope import EnvelopeRules
     from groundstation.streaming import StreamingSession, load_stream_map, plan_stream
     from groundstation.vehicle import VehicleClient, failed_checks, prestart_checks

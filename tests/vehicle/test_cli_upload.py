@@ -128,3 +128,14 @@ def test_unapproved_and_unknown_are_refused(tmp_path, silent_vehicle, capsys):
 def test_no_vehicle_is_a_clear_error(silent_vehicle, capsys):
     code = main(["upload", ID, "--mavlink", _port(silent_vehicle.getsockname()), "--timeout", "0.5"])
     assert code == 2 and "no heartbeat from system 1" in capsys.readouterr().err
+
+
+def test_player_commands_against_a_plain_ftp_server_say_so(mavsdk_ftp_server, capsys):
+    address, root = mavsdk_ftp_server
+    (root / "hapgs").mkdir()
+    code = main(["upload", ID, "--mavlink", _port(address)])  # no --remote-path: asks for LOAD/VERIFY too
+    captured = capsys.readouterr()
+    assert code == 1
+    assert ": match" in captured.out  # the FTP part worked
+    assert "player LOAD/VERIFY: NO ANSWER" in captured.out or "REFUSED" in captured.out
+    assert "upload NOT verified" in captured.err
