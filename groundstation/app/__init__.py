@@ -17,7 +17,7 @@ Error tree (:mod:`.core.errors`)::
 
 from __future__ import annotations
 
-__all__ = ["create_app"]
+__all__ = ["create_app", "Settings", "get_settings"]
 
 
 def __getattr__(name: str):  # lazy: importing the package must not import FastAPI
@@ -25,4 +25,8 @@ def __getattr__(name: str):  # lazy: importing the package must not import FastA
         from .main import create_app
 
         return create_app
+    if name in ("Settings", "get_settings"):
+        from .core import config
+
+        return getattr(config, name)
     raise AttributeError(name)
