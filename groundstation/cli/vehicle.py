@@ -42,6 +42,9 @@ def register(subparsers: Any) -> None:
     st.add_argument("--dry-run", action="store_true", help="validate and print the plan, send nothing")
     st.add_argument("--rules", help="JSON file of envelope rules overriding the defaults")
     st.add_argument("--no-checks", action="store_true", help="skip the pre-start checks (bench only)")
+    st.add_argument("--telemetry-hz", type=float, default=20.0,
+                    help="ask the autopilot for VFR_HUD and ATTITUDE at this rate for the envelope "
+                         "watch (MAV_CMD_SET_MESSAGE_INTERVAL; 0: do not ask)")
     st.set_defaults(handler=_stream)
 
 
@@ -153,6 +156,20 @@ def _upload_checked(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _request_rates(client: Any, rate_hz: float) -> None:
+    """Best effort: an autopilot's default VFR_HUD / ATTITUDE rates are often too low for the watch."""
+    from groundstation.vehicle import CommandRefused, LinkLost
+    from telemetry.mavlink import mavlink
+
+    for message_id, name in ((mavlink.MAVLINK_MSG_ID_VFR_HUD, "VFR_HUD"), (mavlink.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE")):
+        try:
+            client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, 1e6 / rate_hz),
+                           timeout_s=0.5, retries=1)
+            print(f"  {name} requested at {rate_hz:g} Hz")
+        except (CommandRefused, LinkLost) as exc:
+            print(f"  {name} rate not changed ({exc})")
+
+
 def _stream(args: argparse.Namespace) -> int:
     from groundstation.vehicle import LinkLost, VehicleError
 
@@ -189,6 +206,8 @@ def _stream_checked(args: argparse.Namespace) -> int:
     try:
         with VehicleClient(link, target_system=args.target_system) as client:
             import time as _time
+            if args.telemetry_hz > 0:
+                _request_rates(client, args.telemetry_hz)
             _time.sleep(2.2)  # two seconds of V_TAS for the steadiness check
             checks = prestart_checks(client.snapshot(), rules)
         failed = failed_checks(checks)
