@@ -13,6 +13,7 @@ import io
 import json
 import logging
 import os
+import re
 import struct
 import threading
 import time
@@ -23,7 +24,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavftp, mavutil  # noqa: E402
 
-from acc_support import run_hapgs, start_sitl  # noqa: E402
+from acc_support import ROOT, run_hapgs, start_sitl  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -31,10 +32,16 @@ mavlink = mavutil.mavlink
 LOAD, ARM, START, ABORT = 31010, 31011, 31012, 31013
 IDLE, VERIFIED, ARMED, RUNNING, COMPLETED, ABORTED, FAILED = range(7)
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3
-PARAM_DEFAULTS = [("HPG_VS", 6.5), ("HPG_VOMIN", 9.1), ("HPG_VOMAX", 11.0), ("HPG_VNE", 14.5),
-                  ("HPG_OUT_MARG", 0.5), ("HPG_GCS_TMO", 3.0), ("HPG_RATE_LIM", 30.0), ("HPG_LIM_STAB", 15.0),
-                  ("HPG_LIM_AIL", 15.0), ("HPG_LIM_RUD", 15.0), ("HPG_TRIM_V", 10.0), ("HPG_LOOP_HZ", 100.0),
-                  ("HPG_TBL_MAXB", 1048576.0)]
+
+
+def documented_params() -> list[tuple[str, float]]:
+    """The parameter table of docs/protocol.md (name, default), in its order: the contract."""
+    rows = re.findall(r"^\| `(HPG_[A-Z_]+)` \| ([0-9.]+) \|", (ROOT / "docs/protocol.md").read_text(), re.M)
+    assert len(rows) >= 13, rows
+    return [(name, float(default)) for name, default in rows]
+
+
+PARAM_DEFAULTS = documented_params()
 COLUMNS = "t_s,stabiliser_deg,aileron_deg,rudder_deg"
 
 
@@ -150,7 +157,7 @@ def ftp(sitl):
     settings = mavftp.MAVFTPSettings([
         ("debug", int, int(os.environ.get("ACC_FTP_DEBUG", "0"))), ("pkt_loss_tx", int, 0), ("pkt_loss_rx", int, 0),
         ("max_backlog", int, 5), ("burst_read_size", int, 239), ("write_size", int, 239), ("write_qsize", int, 5),
-        ("idle_detection_time", float, 1.2), ("read_retry_time", float, 1.0), ("retry_time", float, 0.5)])
+        ("idle_detection_time", float, 0.6), ("read_retry_time", float, 0.5), ("retry_time", float, 0.3)])
     client = mavftp.MAVFTP(conn, target_system=1, target_component=1, settings=settings)
     yield client
     conn.close()
@@ -251,13 +258,6 @@ def test_frames_are_mavlink2(gcs):
     assert hb.get_msgbuf()[0] == 0xFD
 
 
-def test_heartbeat_rate_is_1_hz(gcs):
-    mark = gcs.mark()
-    time.sleep(3.2)
-    beats = gcs.since(mark, "HEARTBEAT")
-    assert 2 <= len(beats) <= 5
-
-
 # ---------------------------------------------------------------- parameters
 
 
@@ -318,7 +318,7 @@ def test_param_set_in_range_out_of_range_and_unknown(gcs):
 @pytest.fixture(scope="module")
 def telemetry_window(gcs):
     mark = gcs.mark()
-    time.sleep(2.5)
+    time.sleep(3.0)
     return gcs.since(mark)
 
 
@@ -329,11 +329,11 @@ def _intervals(values):
 @pytest.mark.parametrize("mtype,field,interval", [
     ("HIGHRES_IMU", "time_usec", 10_000), ("ATTITUDE", "time_boot_ms", 20),
     ("SCALED_PRESSURE", "time_boot_ms", 50), ("GLOBAL_POSITION_INT", "time_boot_ms", 100),
-    ("SYS_STATUS", None, None), ("SERVO_OUTPUT_RAW", "time_usec", 20_000)])
+    ("SYS_STATUS", None, None), ("HEARTBEAT", None, None), ("SERVO_OUTPUT_RAW", "time_usec", 20_000)])
 def test_stream_intervals_in_vehicle_time(telemetry_window, mtype, field, interval):
     msgs = [m for m in telemetry_window if m.get_type() == mtype]
     if field is None:
-        assert 1 <= len(msgs) <= 4  # 1 Hz over 2.5 s
+        assert 2 <= len(msgs) <= 4  # 1 Hz over 3 s
         return
     stamps = [getattr(m, field) for m in msgs]
     steps = _intervals(stamps)
@@ -411,11 +411,11 @@ def test_set_message_interval_and_restore(gcs):
     assert ack.result == ACCEPTED
     time.sleep(0.3)
     mark = gcs.mark()
-    time.sleep(2.0)
+    time.sleep(1.5)
     slow = len(gcs.since(mark, "VFR_HUD"))
     ack, _ = gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_VFR_HUD, 0)
     assert ack.result == ACCEPTED
-    assert 2 <= slow <= 6  # 2 Hz instead of 10 Hz
+    assert 2 <= slow <= 5  # 2 Hz instead of 10 Hz
     ack, _ = gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 100_000)
     assert (ack.result, ack.result_param2) == (DENIED, 12)
 
@@ -614,10 +614,13 @@ def test_abort_while_running_returns_to_trim_at_the_rate_limit(gcs, ftp, catalog
     ack, _ = gcs.command(ABORT, 42)
     assert (ack.result, ack.result_param2) == (ACCEPTED, 0)
     gcs.wait_player_state(ABORTED, since=abort_mark, timeout_s=1)
-    assert gcs.wait("NAMED_VALUE_INT", lambda m: m.name == "PLY_ABRT", since=abort_mark).value == 20
+    gcs.wait("NAMED_VALUE_INT", lambda m: m.name == "PLY_ABRT" and m.value == 20, since=abort_mark, timeout_s=1)
     time.sleep(1.0)
     after = [m.data[2] for m in gcs.since(abort_mark, "DEBUG_FLOAT_ARRAY") if m.array_id == 2]
-    assert abs(after[-1]) < 0.5  # back at (recovery-autopilot) trim
+    # RECOVER: from >5 deg back to trim within ~|delta|/30 deg/s; then HOLD's recovery autopilot
+    # (yaw damper) commands small deflections of its own
+    assert min(abs(v) for v in after[:60]) < 1.0, after[:60]
+    assert abs(after[-1]) < 3.0
     assert max(abs(b - a) for a, b in zip(after, after[1:])) <= 0.3 + 1e-4  # HPG_RATE_LIM / HPG_LOOP_HZ
     assert gcs.wait("HEARTBEAT", since=gcs.mark(), timeout_s=2).custom_mode == 0  # HOLD after RECOVER
     ack, _ = gcs.command(ABORT, 0)

@@ -1,0 +1,122 @@
+"""Acceptance: the bench-test and post-flight commands of the README against a real ``hapgs sitl``.
+
+``hapgs upload``, ``hapgs record``, ``hapgs mcap recover``, ``hapgs export`` and the one-command
+``hapgs demo`` (README "Quick start": the main job), all as subprocesses.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from acc_support import assert_one_line_error, run_hapgs, start_sitl
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def sitl_port():
+    process, port = start_sitl()
+    yield port
+    process.stop()
+
+
+def test_upload_verifies_on_the_player(sitl_port):
+    proc = run_hapgs("upload", "rud-doublet-short-left", "--mavlink", f"udpout:127.0.0.1:{sitl_port}", "--json")
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    report = json.loads(proc.stdout)
+    assert report["verified"] is True and report["remote_path"] == "/hapgs/manoeuvre.csv"
+    assert report["manoeuvre_id"] == "rud-doublet-short-left"
+    assert report["content_hash"].startswith("sha256:")
+    assert report.get("player") == "VERIFIED"
+
+
+def test_upload_to_a_remote_path_checks_the_crc_only(sitl_port):
+    proc = run_hapgs("upload", "ail-sine-left", "--mavlink", f"udpout:127.0.0.1:{sitl_port}",
+                     "--remote-path", "/hapgs/bench.csv")
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    assert "/hapgs/bench.csv" in proc.stdout and "match" in proc.stdout
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("upload", "nope", "--mavlink", "udpout:127.0.0.1:9"), "nope"),
+    (("upload", "ail-sine-left", "--mavlink", "udpout:127.0.0.1:9", "--timeout", "1"), "heartbeat"),
+    (("sitl", "--mavlink", "bogus"), "bogus"),
+    (("sitl", "--mavlink", "udpin:8.8.8.8:5"), "loopback"),
+    (("mcap", "recover", "/nonexistent/x.mcap"), "x.mcap"),
+])
+def test_cli_user_mistakes_are_one_line_exit_2(args, needle):
+    assert needle in assert_one_line_error(run_hapgs(*args, timeout=30))
+
+
+@pytest.fixture(scope="module")
+def recording(sitl_port, tmp_path_factory):
+    out = tmp_path_factory.mktemp("acc-record") / "bench.mcap"
+    proc = run_hapgs("record", "--mavlink", f"udpout:127.0.0.1:{sitl_port}", "--out", str(out),
+                     "--duration", "3", "--heartbeat", timeout=40)
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    assert str(out) in proc.stdout + proc.stderr  # it says where the file is
+    return out
+
+
+def test_record_writes_an_indexed_mcap_with_raw_frames_and_channels(recording):
+    from mcap.reader import make_reader
+
+    with open(recording, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 500
+        topics = {c.topic for c in summary.channels.values()}
+        attachments = [a.name for a in reader.iter_attachments()]
+    assert {"/mavlink/raw", "/mavlink/HEARTBEAT", "/mavlink/ATTITUDE", "/eng/FHP"} <= topics, sorted(topics)
+    assert any("channel_map" in name for name in attachments), attachments
+
+
+def test_mcap_recover_rewrites_a_truncated_recording(recording, tmp_path):
+    truncated = tmp_path / "cut.mcap"
+    truncated.write_bytes(recording.read_bytes()[: recording.stat().st_size // 2])
+    fixed = tmp_path / "fixed.mcap"
+    proc = run_hapgs("mcap", "recover", str(truncated), "--out", str(fixed))
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    from mcap.reader import make_reader
+
+    with open(fixed, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > 100
+
+
+def test_export_of_a_recording_without_manoeuvres_says_so(recording, tmp_path):
+    line = assert_one_line_error(run_hapgs("export", str(recording), "--out", str(tmp_path / "x")))
+    assert "manoeuvre.start" in line
+
+
+def test_export_of_an_empty_but_complete_recording_does_not_claim_truncation(sitl_port, tmp_path):
+    """No --heartbeat on udpout: the udpin vehicle never hears us, so 0 messages, closed cleanly."""
+    empty = tmp_path / "empty.mcap"
+    proc = run_hapgs("record", "--mavlink", f"udpout:127.0.0.1:{sitl_port}", "--out", str(empty),
+                     "--duration", "1", "--no-download", timeout=30)
+    assert proc.returncode == 0, proc.stderr[-800:]
+    from mcap.reader import make_reader
+
+    with open(empty, "rb") as f:
+        assert make_reader(f).get_summary() is not None  # the file has its summary and index
+    line = assert_one_line_error(run_hapgs("export", str(empty), "--out", str(tmp_path / "x")))
+    assert "recover" not in line and "truncated" not in line, line
+
+
+def test_demo_flies_one_manoeuvre_and_writes_every_product(tmp_path):
+    """README: `hapgs demo [--out DIR]` flies through the real path and writes MCAP, .rrd, slices, plots."""
+    out = tmp_path / "demo"
+    proc = run_hapgs("demo", "--out", str(out), "--manoeuvre", "rud-doublet-short-left", timeout=110)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 0, text[-2500:]
+    assert re.search(r"rud-doublet-short-left.*completed", text), text[-2500:]
+    assert list((out / "data" / "recordings").glob("flight-*.mcap"))
+    assert (out / "flight.rrd").exists()
+    exported = [p.name for p in (out / "export").rglob("*") if p.is_file()]
+    assert any("rud-doublet-short-left" in name for name in exported), exported
+    assert any(name.startswith("summary") for name in exported), exported
+    plots = list((out / "plots").glob("*.png"))
+    assert plots and plots[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
