@@ -138,7 +138,8 @@ def _wait_vehicle(api: _Api, *, timeout_s: float) -> None:
     raise DemoError(f"no vehicle link after {timeout_s:.0f} s")
 
 
-def _fly_entry(api: _Api, body: dict[str, Any], *, progress: Progress, start_timeout_s: float) -> dict[str, Any]:
+def _fly_entry(api: _Api, body: dict[str, Any], *, progress: Progress, start_timeout_s: float,
+               settle_s: float) -> dict[str, Any]:
     run = api.ok("POST", "/runs", json=body)
     run_id = run["id"]
     label = run["manoeuvre_id"]
@@ -150,6 +151,10 @@ def _fly_entry(api: _Api, body: dict[str, Any], *, progress: Progress, start_tim
     upload = run.get("upload") or {}
     progress(f"  {label}: verified by the autopilot (crc32 {upload.get('crc32')}, {upload.get('bytes')} bytes)")
     api.ok("POST", f"/runs/{run_id}/arm")
+    if settle_s > 0:
+        # as a test director would: let the recovery autopilot re-trim before the next input
+        progress(f"  {label}: armed; {settle_s:g} s in HOLD to settle")
+        time.sleep(settle_s)
     deadline = time.monotonic() + start_timeout_s
     reported: set[str] = set()
     while True:
@@ -277,6 +282,7 @@ def run_demo(
     progress: Progress = print,
     start_timeout_s: float = 90.0,
     free_response_s: float = 8.0,
+    settle_s: float = 10.0,
     post_s: float = 2.0,
 ) -> DemoResult:
     """Fly a card against the SITL through the service and write every product of a test flight.
@@ -301,6 +307,9 @@ def run_demo(
         Set on the autopilot as ``HPG_FREE_S`` (over MAVLink PARAM_SET): after each input the
         surfaces stay at trim, open loop, this long before the recovery autopilot takes over,
         so the figures show the free response as the paper's do, s.
+    settle_s : float
+        Time in HOLD after arming each entry but the first, before its start, so the
+        recovery autopilot can re-trim the aircraft after the previous one, s.
     post_s : float
         Seconds kept after the end of each run in the slices and plots, s.
     """
@@ -340,7 +349,8 @@ def run_demo(
         progress(f"flight {flight['id']} open, recording {flight['recording']['file']}; {len(bodies)} manoeuvres to fly")
         for number, body in enumerate(bodies, start=1):
             progress(f"[{number}/{len(bodies)}]")
-            outcomes.append(_fly_entry(api, body, progress=progress, start_timeout_s=start_timeout_s))
+            outcomes.append(_fly_entry(api, body, progress=progress, start_timeout_s=start_timeout_s,
+                                       settle_s=settle_s if number > 1 else 0.0))
         progress(f"holding {post_s:.0f} s more to record the end of the last response")
         time.sleep(post_s)
         flight = api.ok("POST", f"/flights/{flight['id']}/close")
