@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -127,21 +128,38 @@ class Database:
         self._lock = threading.RLock()
         self._conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10.0)
         self._conn.row_factory = sqlite3.Row
-        self._conn.execute("PRAGMA journal_mode=WAL")
+        self._retry_busy(lambda: self._conn.execute("PRAGMA journal_mode=WAL"))
         self._conn.execute("PRAGMA synchronous=NORMAL")
         self._conn.execute("PRAGMA foreign_keys=ON")
         self._migrate()
 
+    @staticmethod
+    def _retry_busy(action, *, timeout_s: float = 10.0):
+        """Run ``action``, retrying while another process holds the file (first open of a new --data)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return action()
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) and "busy" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
     def _migrate(self) -> None:
+        # the version is read inside the write lock, so two processes opening a fresh file at
+        # once apply each migration exactly once (the second sees the first one's version)
         with self._lock:
-            version = self._conn.execute("PRAGMA user_version").fetchone()[0]
-            for number, script in enumerate(MIGRATIONS[version:], start=version + 1):
-                self._conn.execute("BEGIN IMMEDIATE")
+            while True:
+                self._retry_busy(lambda: self._conn.execute("BEGIN IMMEDIATE"))
                 try:
-                    for statement in script.split(";"):
+                    version = self._conn.execute("PRAGMA user_version").fetchone()[0]
+                    if version >= len(MIGRATIONS):
+                        self._conn.execute("COMMIT")
+                        return
+                    for statement in MIGRATIONS[version].split(";"):
                         if statement.strip():
                             self._conn.execute(statement)
-                    self._conn.execute(f"PRAGMA user_version = {number}")
+                    self._conn.execute(f"PRAGMA user_version = {version + 1}")
                     self._conn.execute("COMMIT")
                 except BaseException:
                     self._conn.execute("ROLLBACK")

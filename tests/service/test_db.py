@@ -31,3 +31,26 @@ def test_version_1_file_is_upgraded_without_losing_rows(tmp_path) -> None:
     assert flight.name == "FT-old" and flight.recording_stats == {}
     db.close()
     assert Database(path).schema_version == len(MIGRATIONS)  # idempotent
+
+
+def test_concurrent_first_opens_migrate_exactly_once(tmp_path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    for attempt in range(5):
+        path = tmp_path / f"fresh{attempt}.sqlite3"
+
+        def open_and_write(i: int) -> int:
+            db = Database(path)
+            try:
+                db.execute("INSERT INTO tokens (name, role, secret_sha256, created_at) VALUES (?,?,?,?)",
+                           (f"t{i}", "viewer", "0" * 64, "now"))
+                return db.schema_version
+            finally:
+                db.close()
+
+        with ThreadPoolExecutor(max_workers=6) as pool:
+            versions = list(pool.map(open_and_write, range(6)))
+        assert versions == [len(MIGRATIONS)] * 6
+        check = Database(path)
+        assert check.query_value("SELECT COUNT(*) FROM tokens") == 6
+        check.close()
