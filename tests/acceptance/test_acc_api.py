@@ -565,6 +565,7 @@ def test_live_stream_messages(service):
 
 def test_live_stream_refuses_a_bad_token_with_close_code_4401(service):
     import websockets
+    import websockets.exceptions
 
     async def attempt():
         async with websockets.connect(f"ws://127.0.0.1:{service.port}/api/v1/live?token=hapgs_1_bad") as ws:
