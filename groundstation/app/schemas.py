@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 __all__ = [
     "ErrorBody", "Me", "Health", "Approval", "ManoeuvreSummary", "ManoeuvreDetail", "Preview",
@@ -126,10 +128,35 @@ class CardPublic(BaseModel):
     next_index: int | None = None
 
 
+def _non_finite_path(value: Any, path: str) -> str | None:
+    """The dotted path of the first NaN/Infinity inside ``value`` (JSON cannot carry them back)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, list):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        found = _non_finite_path(item, f"{path}.{key}")
+        if found:
+            return found
+    return None
+
+
 class FlightCreate(_In):
     name: str = Field(min_length=1, max_length=200)
     notes: str = Field("", max_length=5000)
     metadata: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("metadata")
+    @classmethod
+    def _finite(cls, value: dict[str, Any]) -> dict[str, Any]:
+        where = _non_finite_path(value, "metadata")
+        if where:
+            raise ValueError(f"{where} is not a finite number (NaN/Infinity cannot be stored)")
+        return value
 
 
 class Recording(BaseModel):
@@ -155,7 +182,7 @@ class RunCreate(_In):
     manoeuvre_id: str | None = Field(None, pattern=MANOEUVRE_ID_PATTERN)
     card_id: str | None = Field(None, pattern=CARD_ID_PATTERN)
     card_index: int | None = Field(None, ge=0, le=99)
-    flight_id: int | None = Field(None, ge=1)
+    flight_id: int | None = Field(None, ge=1, le=2**53)
 
 
 class RunHistoryEntry(BaseModel):

@@ -23,7 +23,9 @@ ENDPOINTS = [
 BODIES = [b"{", b"[1,2", b"null", b"[]", b'"text"', b"123", b'{"spec": 5}', b'{"name": ""}',
           b'{"manoeuvre_id": "../../etc"}', b'{"card_id": "first-flight", "card_index": -1}',
           b'{"reason": ' + b'"x"' * 3 + b"}", b"\xff\xfe", b'{"name": "a", "unexpected": 1}',
-          b'{"flight_id": 99999999999999999999999}', b'{"manoeuvre_ids": []}']
+          b'{"flight_id": 99999999999999999999999}', b'{"manoeuvre_ids": []}',
+          b'{"manoeuvre_id": "ail-121-left", "flight_id": 99999999999999999999999}',
+          b'{"manoeuvre_ids": ["ail-121-left"], "seed": 1e999}', b'{"name": "x", "metadata": {"a": NaN}}']
 
 
 def test_malformed_json_is_400_malformed_json(api: Api) -> None:
@@ -76,3 +78,14 @@ def test_garbage_never_yields_a_5xx_or_a_vehicle_command(api: Api) -> None:
             data = r.json()
             assert data["error"] and data["detail"], (path, body, data)
     assert not api.get("/audit", params={"action": "vehicle.", "limit": 1000}).json()
+
+
+def test_non_finite_numbers_are_refused_by_name(api: Api) -> None:
+    headers = {"Content-Type": "application/json"}
+    r = api.post("/flights", content=b'{"name": "x", "metadata": {"wind": NaN}}', headers=headers)
+    assert r.status_code == 422 and r.json()["field"] == "body.metadata", r.text
+    assert "metadata.wind is not a finite number" in r.json()["detail"]
+    r = api.post("/catalogue/proposals", "engineer", headers=headers,
+                 content=b'{"spec": {"id": "x", "amplitude_deg": Infinity}}')
+    assert 400 <= r.status_code < 500
+    assert api.get("/flights").json() == []
