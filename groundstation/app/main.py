@@ -61,6 +61,30 @@ def _on_startup(services: Services) -> None:
     services.runs.listeners.append(lambda run: hub.publish({"type": "run", "run": services.runs.public(run)}))
 
 
+def _document_roles(router: APIRouter) -> None:
+    """Append the role each endpoint needs to its OpenAPI description (read from its dependencies).
+
+    Idempotent: the topic routers are module globals shared by every app built in a process.
+    """
+    from fastapi.routing import APIRoute
+
+    def roles(dependant: Any) -> list[str]:
+        found = []
+        for dep in dependant.dependencies:
+            name = getattr(dep.call, "__name__", "")
+            if name.startswith("require_"):
+                found.append(name.removeprefix("require_"))
+            found += roles(dep)
+        return found
+
+    for route in router.routes:
+        if isinstance(route, APIRoute) and "Role: " not in (route.description or "") \
+                and "No token needed." not in (route.description or ""):
+            needed = roles(route.dependant)
+            note = f"Role: **{needed[0]}** or higher." if needed else "No token needed."
+            route.description = f"{route.description or ''}\n\n{note}".strip()
+
+
 def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) -> FastAPI:
     """Build the service.
 
@@ -102,6 +126,7 @@ def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) 
 
     api = APIRouter(prefix=API_PREFIX)
     for module in (health, catalogue, cards, flights, runs, audit, rehearsal, live):
+        _document_roles(module.router)
         api.include_router(module.router)
     app.include_router(api)
 

@@ -111,3 +111,16 @@ def test_openapi_documents_roles_and_error_shape(api: Api) -> None:
     spec = api.client.get("/api/v1/openapi.json").json()
     assert "HTTPBearer" in spec["components"]["securitySchemes"]
     assert {"error", "detail", "field"} <= set(spec["components"]["schemas"]["ErrorBody"]["properties"])
+
+
+def test_openapi_names_the_role_of_every_endpoint(api: Api) -> None:
+    spec = api.client.get("/api/v1/openapi.json").json()
+    expected = {("post", "/api/v1/catalogue/proposals/{proposal_id}/approve"): "approver",
+                ("post", "/api/v1/runs/{run_id}/start"): "director",
+                ("post", "/api/v1/abort"): "viewer", ("post", "/api/v1/rehearsals"): "engineer",
+                ("get", "/api/v1/audit"): "viewer"}
+    for (method, path), role in expected.items():
+        assert f"Role: **{role}** or higher." in spec["paths"][path][method]["description"]
+    for path, methods in spec["paths"].items():
+        for method, op in methods.items():
+            assert "Role: **" in op["description"] or path == "/api/v1/health", (method, path)
