@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 import select
 import socket
+import sys
 import threading
 from dataclasses import dataclass
 from typing import Protocol
@@ -270,7 +271,9 @@ def _log_fallback(exc: OSError) -> None:
 
 
 def _grow_receive_buffer(sock: socket.socket) -> None:
-    force = getattr(socket, "SO_RCVBUFFORCE", None)
+    # Python does not export SO_RCVBUFFORCE; on Linux it is 33 (needs CAP_NET_ADMIN, which lets
+    # us exceed net.core.rmem_max without changing the system's settings).
+    force = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)
     try:
         if force is not None:
             sock.setsockopt(socket.SOL_SOCKET, force, UDP_RECEIVE_BUFFER_BYTES)

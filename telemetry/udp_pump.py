@@ -10,7 +10,8 @@ soon as it arrives, stamps it with ``time.time_ns()`` and streams records throug
     u64 recv_time_ns | u32 peer IPv4 | u16 peer port | u16 length | datagram bytes
 
 It buffers without limit in its own memory when the pipe is full, and exits when the control
-pipe closes (our side closed or died). The parent reads the pipe in large chunks — one lock
+pipe closes (our side closed or died). Where permitted it lowers its nice value by 5 so it
+is woken promptly on a busy machine (it needs a few per cent of a core at 20,000 msg/s). The parent reads the pipe in large chunks — one lock
 hand-off per chunk instead of per datagram. Replies are sent from the parent on its copy of
 the same socket, so ``udpin`` still answers the last sender.
 """
@@ -32,6 +33,10 @@ RECORD_HEADER = struct.Struct("<QIHH")
 _PUMP_SOURCE = r"""
 import collections, os, select, socket, struct, sys, time
 sock_fd, out_fd, ctl_fd = (int(a) for a in sys.argv[1:4])
+try:
+    os.setpriority(os.PRIO_PROCESS, 0, -5)  # wake promptly on a busy machine; tiny CPU use
+except OSError:
+    pass
 sock = socket.socket(fileno=sock_fd)
 sock.setblocking(False)
 os.set_blocking(out_fd, False)
