@@ -511,9 +511,14 @@ def test_abort_by_a_viewer_aborts_the_active_run(clients, flown_run):
     run = director.post("/runs", json={"manoeuvre_id": "rud-doublet-short-left"}).json()
     assert director.post(f"/runs/{run['id']}/upload").status_code == 200
     assert director.post(f"/runs/{run['id']}/arm").status_code == 200
+    before = clients["viewer"].get(f"/runs/{run['id']}").json()
     r = clients["viewer"].post("/abort", json={"reason": "acceptance: viewer abort"})
     assert r.status_code == 200, r.text
     body = r.json()
+    assert before["state"] == "armed"
+    history = clients["viewer"].get(f"/runs/{run['id']}").json()["history"]
+    # finding A-8: the response must name the run that was active (armed) when the abort came in
+    assert body["run_id"] == run["id"], (body, history[-1])
     assert body["run_id"] == run["id"] and body["run_state"] == "aborted" and body["acked"] is True
     assert body["attempts"] >= 1 and body["latency_ms"] >= 0
     after = clients["viewer"].get(f"/runs/{run['id']}").json()
