@@ -86,6 +86,10 @@ class EnvelopeRules:
         Pre-start check: V_TAS standard deviation over the last ~2 s must be below this (m/s).
     prestart_bank_max_deg : float
         Pre-start check: |bank| must be below this (deg), wings near level.
+    prestart_rate_max_deg_s : float
+        Pre-start check: |p|, |q| and |r| must be below this (deg/s): the aircraft is in steady,
+        trimmed flight (not still in the free response of the last input, or in a turn), so the
+        next input starts from the trim point the catalogue was cleared for.
     """
 
     v_s_m_s: float = 6.5
@@ -99,7 +103,7 @@ class EnvelopeRules:
     nz_min: float = 0.5
     nz_max: float = 1.5
     load_ratio_limit: float = 0.5
-    telemetry_timeout_s: float = 0.5
+    telemetry_timeout_s: float = 1.0
     heartbeat_timeout_s: float = 3.0
     prediction_horizon_s: float = 0.3
     trend_window_s: float = 0.5
@@ -107,6 +111,7 @@ class EnvelopeRules:
     warning_fraction: float = 0.8
     prestart_v_std_max_m_s: float = 0.3
     prestart_bank_max_deg: float = 2.0
+    prestart_rate_max_deg_s: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -115,7 +120,7 @@ class EnvelopeRules:
                 raise EnvelopeRuleError(f"envelope rule {f.name}={value!r} must be a finite number")
         positive = ("v_s_m_s", "outer_margin_m_s", "bank_limit_deg", "load_ratio_limit",
                     "telemetry_timeout_s", "heartbeat_timeout_s", "trend_window_s",
-                    "prestart_v_std_max_m_s", "prestart_bank_max_deg")
+                    "prestart_v_std_max_m_s", "prestart_bank_max_deg", "prestart_rate_max_deg_s")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise EnvelopeRuleError(f"envelope rule {name}={getattr(self, name)} must be > 0")

@@ -21,7 +21,7 @@ class CheckResult:
 
 
 def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Iterable[Any] = ()) -> list[CheckResult]:
-    """Check link, mode, airspeed band and steadiness, wings level and alerts.
+    """Check link, mode, airspeed band and steadiness, wings level, steady rates and alerts.
 
     Parameters
     ----------
@@ -36,7 +36,7 @@ def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Itera
     -------
     list of CheckResult
         In a fixed order: ``link``, ``mode``, ``v_tas_band``, ``v_tas_steady``, ``wings_level``,
-        ``no_alert``.
+        ``rates_steady``, ``no_alert``.
     """
     results: list[CheckResult] = []
     hb, tel = snapshot.heartbeat_age_s, snapshot.telemetry_age_s
@@ -68,6 +68,15 @@ def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Itera
     else:
         results.append(CheckResult("wings_level", abs(phi) <= rules.prestart_bank_max_deg,
                                    f"bank {phi:+.1f} deg (limit {rules.prestart_bank_max_deg:.1f} deg)"))
+    rates = getattr(snapshot, "rates_deg_s", None)
+    if rates is None:
+        results.append(CheckResult("rates_steady", False, "no body rates heard"))
+    else:
+        worst = max(abs(x) for x in rates)
+        limit = rules.prestart_rate_max_deg_s
+        results.append(CheckResult("rates_steady", worst <= limit,
+                                   f"p, q, r = {rates[0]:+.2f}, {rates[1]:+.2f}, {rates[2]:+.2f} deg/s "
+                                   f"(limit {limit:.1f} deg/s)"))
     alerts = list(active_alerts)
     if alerts:
         names = ", ".join(getattr(a, "message", None) or str(a) for a in alerts)

@@ -127,6 +127,7 @@ class VehicleClient:
         self._v_tas: deque[tuple[float, float]] = deque()
         self._v_array_t = -math.inf
         self._phi_deg: float | None = None
+        self._rates_deg_s: tuple[float, float, float] | None = None
         self._telemetry_t: float | None = None
         self._named: dict[str, int] = {}
         self._statustext: deque[tuple[float, str]] = deque(maxlen=32)
@@ -159,6 +160,8 @@ class VehicleClient:
                 self._state_changed.notify_all()
         elif kind == "ATTITUDE":
             self._phi_deg = math.degrees(msg.roll)
+            self._rates_deg_s = (math.degrees(msg.rollspeed), math.degrees(msg.pitchspeed),
+                                 math.degrees(msg.yawspeed))
             self._telemetry_t = now
         elif kind == "DEBUG_FLOAT_ARRAY":
             loc = self.channels.v_tas
@@ -436,7 +439,7 @@ class VehicleClient:
             telemetry_age_s=None if self._telemetry_t is None else now - self._telemetry_t,
             player_crc32=None if crc is None else crc & 0xFFFFFFFF,
             last_abort_code=named.get("PLY_ABRT"),
-            armed_motors=self._motors_armed)
+            armed_motors=self._motors_armed, rates_deg_s=self._rates_deg_s)
 
     def wait_player_state(self, states: str | Iterable[str], *, timeout_s: float) -> str:
         """Block until ``PLY_STATE`` is one of ``states``; return it.

@@ -70,6 +70,7 @@ class VehicleSnapshot:
     player_crc32: int | None = None
     last_abort_code: int | None = None
     armed_motors: bool | None = None
+    rates_deg_s: tuple[float, float, float] | None = None  # p, q, r from ATTITUDE
 
     @property
     def mode_name(self) -> str | None:
