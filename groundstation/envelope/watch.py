@@ -231,11 +231,16 @@ class EnvelopeWatch:
                 alerts.append(Alert(rule, "warning", f"n_z {nz:.2f} near {limit:.2f}", nz, limit))
 
     def _load_rules(self, alerts: list[Alert], margins: dict, ttl: dict) -> None:
-        trend = self._histories["load_ratio"].trend
+        history = self._histories["load_ratio"]
+        trend = history.trend
         if trend is None:
             return
         r = self.rules
-        ratio, rate = trend.value, trend.rate_per_s
+        # The load channels are computed loads, not noisy sensors: compare the newest value.
+        # The least-squares line's end value overshoots a peak (a rising, rounding-off load is
+        # concave) and false-aborted an approved short rudder doublet at 51 % whose load
+        # never exceeded 44 %; the line still gives the rate for the time-to-limit.
+        ratio, rate = history.line[-1][1], trend.rate_per_s
         margins["load_ratio"] = r.load_ratio_limit - ratio
         ttl["load_ratio"] = _time_to(r.load_ratio_limit - ratio, rate)
         if ratio >= r.load_ratio_limit:
