@@ -581,6 +581,22 @@ def test_live_stream_refuses_a_bad_token_with_close_code_4401(service):
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
 
 
+def test_over_strong_manoeuvre_is_aborted_by_the_envelope_watch(clients, strong_proposal, flown_run):
+    """Issue 5: an over-strong stabiliser input approved for the test is aborted in flight."""
+    director = clients["director"]
+    r = director.post("/runs", json={"manoeuvre_id": strong_proposal["manoeuvre_id"]})
+    assert r.status_code == 201, r.text
+    run = r.json()
+    assert director.post(f"/runs/{run['id']}/upload").status_code == 200
+    assert director.post(f"/runs/{run['id']}/arm").status_code == 200
+    _start_when_ready(director, run["id"])
+    final = _wait_terminal(clients["viewer"], run["id"], timeout_s=20)
+    assert final["state"] == "aborted", (final["state"], final["reason"])
+    assert final["reason"].startswith("envelope"), final["reason"]
+    envelope = clients["viewer"].get("/audit", params={"action": "envelope.abort"}).json()
+    assert envelope and envelope[0]["actor"] == "envelope"
+
+
 # ---------------------------------------------------------------- recording, export, restart
 
 
@@ -606,7 +622,8 @@ def test_closed_flight_recording_is_an_mcap_with_metadata_and_events(clients, fl
     assert meta["hapgs.flight_id"] == str(flight["id"]) and meta["hapgs.flight_name"] == "ACC-01"
     assert meta["hapgs.opened_by"] == "acc_director" and meta["site"] == "loopback"
     joined = b"\n".join(events)
-    for name in (b"upload.done", b"manoeuvre.start", b"manoeuvre.end", b"command."):
+    for name in (b"upload.done", b"manoeuvre.start", b"manoeuvre.end", b"manoeuvre.abort", b"envelope.abort",
+                 b"command."):
         assert name in joined, name
     pytest.flight_recording = path  # for the export test below
 
@@ -643,3 +660,22 @@ def test_restart_marks_the_interrupted_run_and_keeps_the_flight(service, clients
     assert starts and str(run["id"]) in json.dumps(starts[0]["detail"])
     director.post("/abort")
     assert director.post(f"/flights/{flight['id']}/close").status_code == 200
+
+
+def test_service_without_a_vehicle(tmp_path):
+    """`hapgs serve --mavlink none`: health says so, an upload is 409 vehicle_unavailable."""
+    data = tmp_path / "offline"
+    token = make_token(data, "director", "acc_offline")
+    port = free_port()
+    proc = Background(["serve", "--data", str(data), "--port", str(port), "--mavlink", "none"])
+    try:
+        base = f"http://127.0.0.1:{port}/api/v1"
+        wait_http(f"{base}/health", timeout_s=30)
+        assert httpx.get(f"{base}/health").json()["vehicle_link"] is False
+        with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=30) as c:
+            assert c.post("/flights", json={"name": "offline"}).status_code == 201
+            run = c.post("/runs", json={"manoeuvre_id": "ail-sine-left"}).json()
+            assert_error(c.post(f"/runs/{run['id']}/upload"), 409, "vehicle_unavailable")
+            assert c.post("/abort").status_code == 200
+    finally:
+        proc.stop()

@@ -258,6 +258,26 @@ def test_frames_are_mavlink2(gcs):
     assert hb.get_msgbuf()[0] == 0xFD
 
 
+def test_tcpin_link_serves_a_pymavlink_tcp_client():
+    """docs/protocol.md: `tcpin:127.0.0.1:PORT` (the vehicle is a TCP server, any number of clients)."""
+    from acc_support import Background
+
+    process = Background(["sitl", "--mavlink", "tcpin:127.0.0.1:0"])
+    try:
+        port = int(process.wait_for_line(r"127\.0\.0\.1:(\d+)").group(1))
+        clients = [mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190,
+                                              dialect="common", autoreconnect=False) for _ in range(2)]
+        try:
+            for client in clients:
+                hb = client.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+                assert hb is not None and hb.type == mavlink.MAV_TYPE_FIXED_WING
+        finally:
+            for client in clients:
+                client.close()
+    finally:
+        process.stop()
+
+
 # ---------------------------------------------------------------- parameters
 
 
