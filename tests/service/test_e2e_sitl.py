@@ -270,3 +270,24 @@ def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(t
     events = [m.data for _, ch, m in reader.iter_messages() if ch.topic == "/events"]
     assert any(b"manoeuvre.start" in e for e in events)
     assert {m.name for m in reader.iter_metadata()} >= {"flight"}
+
+
+def test_abort_during_upload_stops_before_the_vehicle_loads_anything(sitl_api: Api) -> None:
+    api = sitl_api
+    sweep = next(m["id"] for m in api.get("/catalogue").json() if m["kind"] == "sweep")  # the largest tables
+    api.post("/flights", json={"name": "FT"})
+    run_id = api.post("/runs", json={"manoeuvre_id": sweep}).json()["id"]
+    result: dict = {}
+    uploader = threading.Thread(target=lambda: result.update(r=api.post(f"/runs/{run_id}/upload")))
+    uploader.start()
+    deadline = time.monotonic() + 10
+    while api.get(f"/runs/{run_id}").json()["state"] != "uploading":
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert api.post("/abort", "viewer", json={"reason": "stop the upload"}).json()["run_state"] == "aborted"
+    uploader.join(timeout=60)
+    r = result["r"]
+    assert r.status_code == 409 and r.json()["state"] == "aborted", r.text
+    sent = [e["detail"].get("command") for e in api.get("/audit", params={"action": "vehicle.command_sent",
+                                                                          "limit": 1000}).json()]
+    assert "VERIFY" not in sent and "ABORT" in sent

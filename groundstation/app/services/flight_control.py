@@ -154,7 +154,13 @@ class FlightControl:
         snap = self.client.snapshot()
         return snap.heartbeat_age_s is not None and snap.heartbeat_age_s <= self.rules.heartbeat_timeout_s
 
-    def upload(self, table: Any, *, content_hash: str, actor: str) -> dict[str, Any]:
+    def upload(self, table: Any, *, content_hash: str, actor: str,
+               cancelled: Any = None) -> dict[str, Any]:
+        """Upload over MAVLink FTP, compare CRCs, then LOAD/VERIFY on the player.
+
+        ``cancelled()`` is asked between the transfer and VERIFY: an abort that arrives during
+        the transfer stops the upload before the vehicle is told to load anything.
+        """
         from groundstation.vehicle import CommandRefused, LinkLost, VehicleError
 
         if getattr(table, "content_hash", content_hash) != content_hash:
@@ -170,6 +176,8 @@ class FlightControl:
         if not report.verified:
             raise VehicleRefused(f"CRC32 mismatch: sent 0x{report.crc32:08x}, vehicle has 0x{report.remote_crc32:08x}",
                                  check="crc32")
+        if cancelled is not None and cancelled():
+            raise VehicleRefused("run aborted during the upload; not verified", check="aborted")
         try:
             self.client.verify(report)
         except CommandRefused as exc:

@@ -43,8 +43,8 @@ class VehicleControl(Protocol):
 
     def link_alive(self) -> bool: ...
 
-    def upload(self, table: Any, *, content_hash: str, actor: str) -> dict[str, Any]:
-        """Upload and verify ``table``; return ``{remote_path, bytes, crc32, table_sha256}``."""
+    def upload(self, table: Any, *, content_hash: str, actor: str, cancelled: Any = None) -> dict[str, Any]:
+        """Upload and verify ``table`` unless ``cancelled()``; return ``{remote_path, bytes, crc32, ...}``."""
 
     def arm(self, *, actor: str) -> None: ...
 
@@ -85,8 +85,12 @@ class RunControl:
         table = self.catalogue.render(definition.spec)
         self.runs.transition(run_id, "uploading", operator, expect="planned")
         try:
-            info = vehicle.upload(table, content_hash=definition.content_hash, actor=operator.name)
+            info = vehicle.upload(table, content_hash=definition.content_hash, actor=operator.name,
+                                  cancelled=lambda: self.runs.get(run_id).state != "uploading")
         except VehicleRefused as exc:
+            if exc.check == "aborted":
+                raise Conflict(f"run {run_id} was aborted during its upload; nothing was verified",
+                               state=self.runs.get(run_id).state) from exc
             self.runs.try_transition(run_id, "failed", operator, reason=f"{exc.check}: {exc}")
             raise Conflict(f"upload of run {run_id} failed: {exc}", code="vehicle_refused", check=exc.check) from exc
         except Exception as exc:  # a link fault must not leave the run 'uploading'
