@@ -82,7 +82,11 @@ class RunControl:
                            f"({run.content_hash} → {definition.content_hash}); plan a new run",
                            code="not_approved", field="path.run_id")
         vehicle = self._need_vehicle()
-        table = self.catalogue.render(definition.spec)
+        try:
+            table = self.catalogue.render(definition.spec)
+        except ValueError as exc:  # an approved spec that cannot be rendered is not flyable
+            raise Conflict(f"manoeuvre {run.manoeuvre_id!r} cannot be rendered: {exc}", code="not_approved",
+                           field="path.run_id") from exc
         self.runs.transition(run_id, "uploading", operator, expect="planned")
         try:
             info = vehicle.upload(table, content_hash=definition.content_hash, actor=operator.name,
