@@ -120,3 +120,80 @@ def test_demo_flies_one_manoeuvre_and_writes_every_product(tmp_path):
     assert any(name.startswith("summary") for name in exported), exported
     plots = list((out / "plots").glob("*.png"))
     assert plots and plots[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _listener():
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.5)
+    return sock
+
+
+def _drain(sock) -> list[bytes]:
+    import socket
+
+    got = []
+    try:
+        while True:
+            got.append(sock.recv(65536))
+    except socket.timeout:
+        return got
+
+
+def test_replay_onto_a_link_is_byte_for_byte(recording):
+    """docs/telemetry.md: `hapgs replay FLIGHT.mcap --mavlink CONNECTION --speed 0`, the raw channel."""
+    from mcap.reader import make_reader
+
+    sock = _listener()
+    try:
+        port = sock.getsockname()[1]
+        proc = run_hapgs("replay", str(recording), "--mavlink", f"udpout:127.0.0.1:{port}", "--speed", "0")
+        assert proc.returncode == 0, proc.stderr[-1000:]
+        received = _drain(sock)
+    finally:
+        sock.close()
+    with open(recording, "rb") as f:
+        raw = [bytes(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/raw"])]
+    assert received == raw
+
+
+RC_MAP = {"mode": "rc_override", "surfaces": {
+    name: {"channel": ch, "pwm_trim": 1500, "pwm_per_deg": 20.0, "pwm_min": 1000, "pwm_max": 2000}
+    for name, ch in (("stabiliser", 2), ("aileron", 1), ("rudder", 4))}}
+
+
+def test_stream_dry_run_prints_the_plan_and_sends_nothing(tmp_path):
+    rc_map = tmp_path / "rc.json"
+    rc_map.write_text(json.dumps(RC_MAP))
+    sock = _listener()
+    try:
+        port = sock.getsockname()[1]
+        proc = run_hapgs("stream", "rud-doublet-short-left", "--mavlink", f"udpout:127.0.0.1:{port}",
+                         "--rc-map", str(rc_map), "--dry-run")
+        received = _drain(sock)
+    finally:
+        sock.close()
+    assert proc.returncode == 0, proc.stderr[-1000:]
+    assert "1300" in proc.stdout and "1700" in proc.stdout  # rudder +-10 deg * 20 us/deg about 1500
+    assert received == []
+
+
+def test_stream_refuses_a_map_the_table_would_leave_before_sending(tmp_path):
+    too_steep = json.loads(json.dumps(RC_MAP))
+    too_steep["surfaces"]["rudder"]["pwm_per_deg"] = 60.0  # 10 deg -> 2100 us > pwm_max 2000
+    rc_map = tmp_path / "rc.json"
+    rc_map.write_text(json.dumps(too_steep))
+    sock = _listener()
+    try:
+        port = sock.getsockname()[1]
+        proc = run_hapgs("stream", "rud-doublet-short-left", "--mavlink", f"udpout:127.0.0.1:{port}",
+                         "--rc-map", str(rc_map), "--dry-run")
+        received = _drain(sock)
+    finally:
+        sock.close()
+    line = assert_one_line_error(proc)
+    assert "rudder" in line and "2000" in line, line
+    assert received == []
