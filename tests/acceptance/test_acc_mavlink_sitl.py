@@ -647,6 +647,54 @@ def test_abort_while_running_returns_to_trim_at_the_rate_limit(gcs, ftp, catalog
     assert ack.result == ACCEPTED  # always accepted
 
 
+def test_start_refused_11_near_the_outer_envelope(gcs, ftp):
+    """START is refused with 11 when V_TAS is within HPG_OUT_MARG of V_S; parameters act at once."""
+    content_hash = "sha256:" + hashlib.sha256(b"env").hexdigest()
+    data = make_table(ramp_rows(2.0), content_hash=content_hash)
+    ftp_put(ftp, data, "/hapgs/manoeuvre_1.csv")
+    assert gcs.command(LOAD, *load_params(data, content_hash, slot=1))[0].result == ACCEPTED
+    assert gcs.command(ARM, 1)[0].result == ACCEPTED
+    mark = gcs.mark()
+    gcs.send("param_set_send", 1, 1, b"HPG_VS", 9.8, mavlink.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", lambda m: m.param_id == "HPG_VS" and m.param_value == pytest.approx(9.8), since=mark)
+    try:
+        ack, texts = gcs.command(START)
+        assert (ack.result, ack.result_param2) == (DENIED, 11), [t.text for t in texts]
+        assert gcs.player_state() == ARMED
+    finally:
+        mark = gcs.mark()
+        gcs.send("param_set_send", 1, 1, b"HPG_VS", 6.5, mavlink.MAV_PARAM_TYPE_REAL32)
+        gcs.wait("PARAM_VALUE", lambda m: m.param_id == "HPG_VS" and m.param_value == 6.5, since=mark)
+        reset_player(gcs)
+
+
+def test_garbage_and_bad_crc_are_counted_in_errors_comm(gcs, sitl):
+    """docs/protocol.md: SYS_STATUS errors_comm counts garbage, bad-CRC and unknown-id frames."""
+    import socket
+
+    before = gcs.wait("SYS_STATUS", since=gcs.mark(), timeout_s=2.5).errors_comm
+    good = mavlink.MAVLink_param_request_read_message(1, 1, b"HPG_VS", -1)
+    codec = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    frame = bytearray(good.pack(codec))
+    frame[-1] ^= 0xFF  # bad CRC
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for payload in (b"\x00garbage garbage", bytes(frame), b"\xfd\x01\x02"):
+            sock.sendto(payload, ("127.0.0.1", sitl))
+    deadline = time.monotonic() + 4
+    after = before
+    while after <= before and time.monotonic() < deadline:
+        after = gcs.wait("SYS_STATUS", since=gcs.mark(), timeout_s=2.5).errors_comm
+    assert after >= before + 2, (before, after)
+    assert gcs.wait("HEARTBEAT", since=gcs.mark(), timeout_s=2.5)  # and it keeps flying
+
+
+def test_param_set_not_finite_is_refused(gcs):
+    mark = gcs.mark()
+    gcs.send("param_set_send", 1, 1, b"HPG_VNE", float("nan"), mavlink.MAV_PARAM_TYPE_REAL32)
+    echo = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "HPG_VNE", since=mark)
+    assert echo.param_value == 14.5
+
+
 def test_command_int_is_handled_like_command_long(gcs, ftp):
     content_hash = "sha256:" + hashlib.sha256(b"int").hexdigest()
     data = make_table(ramp_rows(2.0), content_hash=content_hash)
