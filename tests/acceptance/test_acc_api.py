@@ -660,6 +660,9 @@ def test_restart_marks_the_interrupted_run_and_keeps_the_flight(service, clients
     assert starts and str(run["id"]) in json.dumps(starts[0]["detail"])
     director.post("/abort")
     assert director.post(f"/flights/{flight['id']}/close").status_code == 200
+    for segment in (0, 1):
+        r = clients["viewer"].get(f"/flights/{flight['id']}/recording", params={"segment": segment})
+        assert r.status_code == 200 and r.content[:8] == b"\x89MCAP0\r\n", (segment, r.status_code)
 
 
 def test_service_without_a_vehicle(tmp_path):

@@ -197,3 +197,34 @@ def test_stream_refuses_a_map_the_table_would_leave_before_sending(tmp_path):
     line = assert_one_line_error(proc)
     assert "rudder" in line and "2000" in line, line
     assert received == []
+
+
+@pytest.fixture(scope="module")
+def edited_catalogue(tmp_path_factory):
+    """The packaged catalogue (docs/catalogue.md: manoeuvre_lib/catalogue.toml) with one definition changed."""
+    from acc_support import ROOT
+
+    text = (ROOT / "manoeuvre_lib" / "catalogue.toml").read_text()
+    start = text.index('id = "stab-doublet-up"')
+    end = text.index("[manoeuvre.approval]", start)
+    block = text[start:end]
+    assert "amplitude_deg = 10.0" in block
+    edited = text[:start] + block.replace("amplitude_deg = 10.0", "amplitude_deg = 11.0") + text[end:]
+    path = tmp_path_factory.mktemp("acc-catalogue") / "edited.toml"
+    path.write_text(edited)
+    return path
+
+
+def test_changing_a_definition_voids_its_approval(edited_catalogue):
+    proc = run_hapgs("catalogue", "--catalogue", str(edited_catalogue), "list", "--json")
+    assert proc.returncode == 0, proc.stderr
+    entries = {e["spec"]["id"]: e for e in json.loads(proc.stdout)["manoeuvres"]}
+    assert entries["stab-doublet-up"]["approved"] is False
+    assert entries["stab-doublet-up"]["content_hash"] != entries["stab-doublet-up"]["approval"]["content_hash"]
+    assert all(e["approved"] for i, e in entries.items() if i != "stab-doublet-up")
+
+
+def test_upload_refuses_a_definition_whose_approval_is_void(edited_catalogue, sitl_port):
+    line = assert_one_line_error(run_hapgs("upload", "stab-doublet-up", "--catalogue", str(edited_catalogue),
+                                           "--mavlink", f"udpout:127.0.0.1:{sitl_port}", timeout=30))
+    assert "stab-doublet-up" in line and "approv" in line, line
