@@ -299,6 +299,27 @@ def test_approval_rules(clients, strong_proposal):
     assert item["approved"] is True and item["source"] == "proposal"
 
 
+def test_a_later_approved_change_supersedes_and_becomes_the_effective_definition(clients):
+    spec = clients["viewer"].get("/catalogue/ail-sine-left").json()["spec"]
+    first = clients["engineer"].post("/catalogue/proposals", json={"spec": dict(spec, label="v2"), "note": "1"}).json()
+    second = clients["engineer"].post("/catalogue/proposals", json={"spec": dict(spec, label="v3"), "note": "2"}).json()
+    for proposal in (first, second):
+        r = clients["approver"].post(f"/catalogue/proposals/{proposal['proposal_id']}/approve",
+                                     json={"basis": "relabel", "content_hash": proposal["content_hash"]})
+        assert r.status_code == 200, r.text
+    status = {p["proposal_id"]: p["status"] for p in clients["viewer"].get("/catalogue/proposals").json()}
+    assert (status[first["proposal_id"]], status[second["proposal_id"]]) == ("superseded", "approved")
+    item = clients["viewer"].get("/catalogue/ail-sine-left").json()
+    assert item["source"] == "proposal" and item["approved"] is True
+    assert item["content_hash"] == second["content_hash"] and item["spec"]["label"] == "v3"
+
+
+def test_audit_pages_with_before_id(clients):
+    page = clients["viewer"].get("/audit", params={"limit": 3}).json()
+    older = clients["viewer"].get("/audit", params={"limit": 3, "before_id": page[-1]["id"]}).json()
+    assert len(page) == 3 and older and max(e["id"] for e in older) < page[-1]["id"]
+
+
 # ---------------------------------------------------------------- cards
 
 
@@ -531,6 +552,37 @@ def test_abort_by_a_viewer_aborts_the_active_run(clients, flown_run):
 # ---------------------------------------------------------------- live WebSocket
 
 
+class LiveCollector:
+    """Collects every live-stream message on a thread of its own until stop()."""
+
+    def __init__(self, url: str):
+        import threading
+
+        self.url = url
+        self.messages: list[dict] = []
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self.thread.start()
+        assert self._ready.wait(10), "live stream did not open"
+
+    async def _run(self) -> None:
+        import websockets
+
+        async with websockets.connect(self.url) as ws:
+            self._ready.set()
+            while not self._stop.is_set():
+                try:
+                    self.messages.append(json.loads(await asyncio.wait_for(ws.recv(), timeout=0.2)))
+                except asyncio.TimeoutError:
+                    continue
+
+    def stop(self) -> list[dict]:
+        self._stop.set()
+        self.thread.join(5)
+        return self.messages
+
+
 async def _live_messages(url: str, seconds: float) -> dict[str, dict]:
     import websockets
 
@@ -589,10 +641,25 @@ def test_over_strong_manoeuvre_is_aborted_by_the_envelope_watch(clients, strong_
     run = r.json()
     assert director.post(f"/runs/{run['id']}/upload").status_code == 200
     assert director.post(f"/runs/{run['id']}/arm").status_code == 200
-    _start_when_ready(director, run["id"])
-    final = _wait_terminal(clients["viewer"], run["id"], timeout_s=20)
+    live = LiveCollector(f"ws://127.0.0.1:{clients['viewer'].base_url.port}/api/v1/live"
+                         f"?token={clients['viewer'].headers['Authorization'].split()[1]}")
+    try:
+        _start_when_ready(director, run["id"])
+        final = _wait_terminal(clients["viewer"], run["id"], timeout_s=20)
+        time.sleep(0.5)
+    finally:
+        messages = live.stop()
     assert final["state"] == "aborted", (final["state"], final["reason"])
     assert final["reason"].startswith("envelope"), final["reason"]
+    # the live stream showed it: an abort-severity alert and an envelope status "abort" while armed
+    alerts = [m["alert"] for m in messages if m["type"] == "alert"]
+    assert any(a["severity"] == "abort" for a in alerts), alerts
+    for alert in alerts:
+        assert {"rule", "severity", "message", "value", "limit", "time_to_limit_s", "t_ns", "active"} <= set(alert)
+    envelopes = [m for m in messages if m["type"] == "envelope"]
+    assert any(e["armed"] for e in envelopes)
+    assert any(e["status"] == "abort" or e["status"] == "warn" for e in envelopes)
+    assert any(m["type"] == "run" and m["run"] and m["run"]["state"] == "aborted" for m in messages)
     envelope = clients["viewer"].get("/audit", params={"action": "envelope.abort"}).json()
     assert envelope and envelope[0]["actor"] == "envelope"
 
