@@ -278,6 +278,25 @@ def test_tcpin_link_serves_a_pymavlink_tcp_client():
         process.stop()
 
 
+def test_speedup_runs_vehicle_time_faster_than_wall_time():
+    """`hapgs sitl --speedup N`: N times real time; the streams stay due every interval of vehicle time."""
+    process, port = start_sitl("--speedup", "4")
+    station = Gcs(port)
+    try:
+        station.send("param_request_read_send", 1, 1, b"HPG_VS", -1)
+        station.wait("ATTITUDE", since=0, timeout_s=5)
+        t0, mark = time.monotonic(), station.mark()
+        time.sleep(1.5)
+        wall = time.monotonic() - t0
+        stamps = [m.time_boot_ms for m in station.since(mark, "ATTITUDE")]
+        assert (stamps[-1] - stamps[0]) / 1000.0 / wall == pytest.approx(4.0, rel=0.3)
+        steps = [b - a for a, b in zip(stamps, stamps[1:])]
+        assert sorted(steps)[len(steps) // 2] == 20 and all(x % 20 == 0 for x in steps), steps[:20]
+    finally:
+        station.close()
+        process.stop()
+
+
 # ---------------------------------------------------------------- parameters
 
 
