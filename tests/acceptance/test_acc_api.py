@@ -229,6 +229,22 @@ def test_preview_is_the_upload_table_column_wise(clients):
     assert ideal["ideal"] is True and max(abs(v) for v in ideal["stabiliser_deg"]) == pytest.approx(10.0)
 
 
+def test_every_catalogue_table_is_within_the_rate_and_position_limits(clients):
+    """Sec. 4.1 (30 deg/s) and docs/catalogue.md (15 deg about trim), for all 20 uploadable tables."""
+    ids = [item["id"] for item in clients["viewer"].get("/catalogue").json()]
+    for manoeuvre_id in ids:
+        p = clients["viewer"].get(f"/catalogue/{manoeuvre_id}/preview").json()
+        rate = p["rate_hz"]
+        for column in ("stabiliser_deg", "aileron_deg", "rudder_deg"):
+            values = p[column]
+            assert values[0] == 0.0 and values[-1] == 0.0, (manoeuvre_id, column)
+            assert max(abs(v) for v in values) <= 15.0
+            assert max(abs(b - a) for a, b in zip(values, values[1:])) * rate <= 30.0 + 1e-6 * rate + 1e-9, \
+                (manoeuvre_id, column)
+        surface = p["properties"]
+        assert surface["peak_rate_deg_s"] <= 30.0 + 1e-6
+
+
 @pytest.mark.parametrize("rate", ["0", "-5", "1000.5", "abc"])
 def test_preview_rate_out_of_range_is_422(clients, rate):
     r = clients["viewer"].get("/catalogue/ail-sine-left/preview", params={"rate_hz": rate})
