@@ -510,6 +510,31 @@ def test_commands_for_another_system_are_ignored(gcs):
     assert not gcs.since(mark, "COMMAND_ACK")
 
 
+def test_broadcast_target_is_accepted(gcs):
+    mark = gcs.mark()
+    gcs.send("command_long_send", 0, 0, ABORT, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert gcs.wait("COMMAND_ACK", lambda m: m.command == ABORT, since=mark).result == ACCEPTED
+
+
+def test_each_udp_datagram_is_exactly_one_frame(sitl):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.settimeout(1.0)
+        codec = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        sock.sendto(bytes(mavlink.MAVLink_param_request_read_message(1, 1, b"HPG_VS", -1).pack(codec)),
+                    ("127.0.0.1", sitl))
+        datagrams = []
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and len(datagrams) < 300:
+            datagrams.append(sock.recv(65536))
+    assert len(datagrams) >= 100
+    for d in datagrams:
+        assert d[0] == 0xFD  # MAVLink 2
+        signed = 13 if d[2] & 0x01 else 0
+        assert len(d) == 10 + d[1] + 2 + signed, d[:12].hex()
+
+
 def test_refusals_in_idle(gcs):
     reset_player(gcs)
     ack, texts = gcs.command(START)
