@@ -228,3 +228,10 @@ def test_upload_refuses_a_definition_whose_approval_is_void(edited_catalogue, si
     line = assert_one_line_error(run_hapgs("upload", "stab-doublet-up", "--catalogue", str(edited_catalogue),
                                            "--mavlink", f"udpout:127.0.0.1:{sitl_port}", timeout=30))
     assert "stab-doublet-up" in line and "approv" in line, line
+
+
+def test_replay_into_a_rerun_file(recording, tmp_path):
+    rrd = tmp_path / "flight.rrd"
+    proc = run_hapgs("replay", str(recording), "--rerun", "save", str(rrd), "--speed", "0")
+    assert proc.returncode == 0, proc.stderr[-1000:]
+    assert rrd.read_bytes()[:4] == b"RRF2" and rrd.stat().st_size > 10_000
