@@ -12,6 +12,7 @@ import hashlib
 import io
 import json
 import logging
+import math
 import os
 import re
 import struct
@@ -412,6 +413,10 @@ def test_telemetry_contents_at_trim(telemetry_window):
     assert gpi.relative_alt / 1000 == pytest.approx(100.0, abs=5.0)
     assert gpi.alt == pytest.approx(gpi.relative_alt, abs=1000)  # home at mean sea level
     assert sp.temperature == 1500
+    assert math.hypot(gpi.vx, gpi.vy) / 100 == pytest.approx(10.0, abs=0.6)  # velocities from V_TAS (calm air)
+    assert hud.groundspeed == pytest.approx(10.0, abs=0.6) and hud.alt == pytest.approx(100.0, abs=5.0)
+    att = last["ATTITUDE"]
+    assert abs(math.degrees(att.roll)) < 2.0  # wings level in HOLD
     for pwm in (servo.servo1_raw, servo.servo2_raw, servo.servo3_raw):
         assert abs(pwm - 1500) < 60  # trim = 1500 us
     fhp = last["DFA1"]
