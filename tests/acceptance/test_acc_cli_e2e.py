@@ -235,3 +235,21 @@ def test_replay_into_a_rerun_file(recording, tmp_path):
     proc = run_hapgs("replay", str(recording), "--rerun", "save", str(rrd), "--speed", "0")
     assert proc.returncode == 0, proc.stderr[-1000:]
     assert rrd.read_bytes()[:4] == b"RRF2" and rrd.stat().st_size > 10_000
+
+
+def test_serve_with_a_bad_connection_string_is_one_line_exit_2(tmp_path):
+    """README: a user mistake prints one line naming the field, exit 2 (finding A-9)."""
+    from acc_support import free_port
+
+    proc = run_hapgs("serve", "--mavlink", "bogus", "--port", str(free_port()), "--data", str(tmp_path / "d"),
+                     timeout=40)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-600:])
+    assert "Traceback" not in proc.stderr + proc.stdout, proc.stderr[-1500:]
+    assert "bogus" in proc.stderr
+
+
+def test_demo_with_an_unknown_manoeuvre_is_one_line_exit_2(tmp_path):
+    """README: a user mistake prints one line naming the field, exit 2 (finding A-10)."""
+    proc = run_hapgs("demo", "--out", str(tmp_path / "demo"), "--manoeuvre", "nope", timeout=90)
+    line = assert_one_line_error(proc)
+    assert "nope" in line
