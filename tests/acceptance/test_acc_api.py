@@ -615,6 +615,19 @@ async def _live_messages(url: str, seconds: float) -> dict[str, dict]:
     return seen
 
 
+def test_live_stream_rates(service):
+    """docs/api.md: telemetry and envelope at most 10 Hz (downsampled), vehicle and run about 1 Hz."""
+    collector = LiveCollector(f"ws://127.0.0.1:{service.port}/api/v1/live?token={service.tokens['acc_viewer']}")
+    time.sleep(3.0)
+    messages = collector.stop()
+    count = {}
+    for m in messages:
+        count[m["type"]] = count.get(m["type"], 0) + 1
+    assert 5 <= count.get("telemetry", 0) <= 33, count
+    assert count.get("envelope", 0) <= 33, count
+    assert 1 <= count.get("vehicle", 0) <= 5, count
+
+
 def test_live_stream_messages(service):
     url = f"ws://127.0.0.1:{service.port}/api/v1/live?token={service.tokens['acc_viewer']}"
     seen = asyncio.run(_live_messages(url, 2.5))
