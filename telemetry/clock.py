@@ -113,6 +113,7 @@ class VehicleClocks:
         self._clocks: dict[tuple[int, int], OffsetEstimator] = {}
         self._primary: tuple[int, int] | None = None
         self._pending: set[int] = set()
+        self._seen = 0
 
     def observe(self, msg: Any, name: str, key: tuple[int, int], recv_ns: int) -> tuple[int | None, bool]:
         """``(vehicle_ns, went_backwards)`` of a message from ``time_boot_ms``/``time_usec``."""
@@ -128,7 +129,9 @@ class VehicleClocks:
         tkey = (key[0], key[1], name)
         previous = self._last.get(tkey)
         self._last[tkey] = vehicle_ns
-        if vehicle_ns and vehicle_ns < _UNIX_TIME_NS:
+        self._seen += 1
+        if vehicle_ns and vehicle_ns < _UNIX_TIME_NS and (self._seen & 3 == 0 or key not in self._clocks):
+            # every fourth timed message is plenty for a running-minimum estimate at >= 10 Hz
             self._clock(key).add_timestamp(vehicle_ns, recv_ns)
         return vehicle_ns, previous is not None and vehicle_ns < previous
 

@@ -455,7 +455,7 @@ class MavlinkLink:
                     msg = codec.decode(bytearray(data))
                 except mavlink.MAVError as exc:
                     msg = _BAD_DATA(data, exc.message)
-                self._handle(msg, recv_ns)
+                self._handle(msg, recv_ns, data)
                 return
         messages = codec.parse_buffer(data)
         if self._datagram:
@@ -470,7 +470,7 @@ class MavlinkLink:
             for msg in messages:
                 handle(msg, recv_ns)
 
-    def _handle(self, msg: Any, recv_ns: int) -> None:
+    def _handle(self, msg: Any, recv_ns: int, raw: bytes | None = None) -> None:
         kind = type(msg)
         c = self._c
         if kind is _BAD_DATA:
@@ -502,7 +502,7 @@ class MavlinkLink:
             self._sources[key][4] += 1
         if kind is _TIMESYNC:
             self._on_timesync(msg, key, recv_ns)
-        received = ReceivedMessage(msg, recv_ns, bytes(msg._msgbuf), vehicle_ns, duplicate)
+        received = ReceivedMessage(msg, recv_ns, raw if raw is not None else bytes(msg._msgbuf), vehicle_ns, duplicate)
         if not duplicate:
             self._last[name] = received
         for callback in self._subs_all:

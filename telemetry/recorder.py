@@ -297,12 +297,9 @@ class McapRecorder:
             entry = self._register_array(msg.array_id)
         if entry is None:
             return
-        channel_id, codec, names = entry
-        data = msg.data
-        values = {field: data[index] for field, index in zip(names, self._array_indices[msg.array_id])}
-        values["vehicle_time_ns"] = received.vehicle_time_ns or 0
+        channel_id, codec, _names = entry
         t = received.recv_time_ns
-        self._writer.add_message(channel_id, t, codec.encode_values(values), t)
+        self._writer.add_message(channel_id, t, codec.encode_array(received.vehicle_time_ns or 0, msg.data, self._array_indices[msg.array_id]), t)
         self._counts["eng"] += 1
 
     def _register_typed(self, msg: Any) -> tuple[int, ProtoCodec] | None:

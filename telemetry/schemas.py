@@ -83,6 +83,12 @@ class _FastEncoder:
                              for number, attr, code, length in arrays)
         self._blobs = tuple((attr, _varint(number << 3 | 2), kind) for number, attr, kind in blobs)
 
+    def encode_values(self, values: list[Any]) -> bytes:
+        """Scalars only, given in field order."""
+        args = list(self._template)
+        args[1::2] = values
+        return self._struct.pack(*args)
+
     def encode(self, msg: Any, extra: tuple[int, ...]) -> bytes:
         args = list(self._template)
         args[1::2] = [getattr(msg, a) for a in self._scalar_attrs] + list(extra)
@@ -135,6 +141,11 @@ class ProtoCodec:
             values[name] = value
         values.update(extra)
         return self.message_class(**values).SerializeToString()
+
+    def encode_array(self, vehicle_ns: int, data: Sequence[float], indices: Sequence[int]) -> bytes:
+        """Serialize an engineering array sample (see :func:`array_codec`)."""
+        assert self.fast is not None
+        return self.fast.encode_values([vehicle_ns] + [data[i] for i in indices])
 
     def encode_values(self, values: dict[str, Any]) -> bytes:
         """Serialize a ready ``{field: value}`` mapping."""
@@ -208,19 +219,24 @@ def mavlink_codec(message_class: Any) -> ProtoCodec:
 
 
 def array_codec(array_name: str, channels: Sequence[str]) -> ProtoCodec:
-    """Protobuf codec for one engineering array: a float per channel plus ``vehicle_time_ns``."""
+    """Protobuf codec for one engineering array: ``vehicle_time_ns`` (fixed64) plus a float per channel.
+
+    ``codec.encode_array(vehicle_ns, data, indices)`` packs ``data[indices[k]]`` as channel *k*.
+    """
     safe = field_name(array_name)
     fp = descriptor_pb2.FileDescriptorProto(name=f"hapgs/eng/{safe}.proto", package="hapgs.eng", syntax="proto3")
     mp = fp.message_type.add(name=safe)
-    mp.field.add(name="vehicle_time_ns", number=1, type=_F.TYPE_UINT64, label=_F.LABEL_OPTIONAL)
+    mp.field.add(name="vehicle_time_ns", number=1, type=_F.TYPE_FIXED64, label=_F.LABEL_OPTIONAL)
     fields = []
+    scalars: list[tuple[int, str, int, str]] = [(1, "vehicle_time_ns", 1, "Q")]
     prefix = channels[0].split(".")[0] + "." if channels and "." in channels[0] else ""
     for number, channel in enumerate(channels, start=2):
         pname = field_name(channel, prefix)
         mp.field.add(name=pname, number=number, type=_F.TYPE_FLOAT, label=_F.LABEL_OPTIONAL)
         fields.append((pname, channel))
+        scalars.append((number, pname, 5, "f"))
     data, cls = _build(fp, f"hapgs.eng.{safe}")
-    return ProtoCodec(f"hapgs.eng.{safe}", data, cls, tuple(fields), ("n",) * len(fields))
+    return ProtoCodec(f"hapgs.eng.{safe}", data, cls, tuple(fields), ("n",) * len(fields), _FastEncoder(scalars, [], []))
 
 
 def event_codec() -> ProtoCodec:

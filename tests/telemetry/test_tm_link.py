@@ -203,7 +203,7 @@ def test_clock_offset_from_boot_time_and_timesync(udp_link, vehicle):
         time.sleep(0.005)
     udp_link.flush()
     est = udp_link.clock_offset()
-    assert est.method == "timestamps" and est.samples == 60
+    assert est.method == "timestamps" and est.samples >= 60 // 4  # every fourth timed message feeds the estimate
     assert 0 <= est.offset_ns - boot_utc_ns < 30_000_000  # never early; ms resolution + smallest loopback latency
 
     stop = threading.Event()
