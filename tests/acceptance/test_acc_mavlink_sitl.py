@@ -319,6 +319,25 @@ def test_param_list_order_defaults_and_type(gcs):
         assert pv.param_type == mavlink.MAV_PARAM_TYPE_REAL32
 
 
+def test_mavutil_helpers_see_a_standard_vehicle(sitl):
+    """pymavlink's own helpers: wait_heartbeat, motors_armed, param_fetch_all -> master.params."""
+    master = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl}", source_system=255, source_component=190,
+                                        dialect="common")
+    try:
+        master.mav.param_request_read_send(1, 1, b"HPG_VS", -1)  # introduce ourselves (udpin vehicle)
+        assert master.wait_heartbeat(timeout=5) is not None
+        assert master.target_system == 1
+        assert master.motors_armed()  # MAV_MODE_FLAG_SAFETY_ARMED: airborne
+        master.param_fetch_all()
+        deadline = time.monotonic() + 5
+        while len(master.params) < len(PARAM_DEFAULTS) and time.monotonic() < deadline:
+            master.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        for name, default in PARAM_DEFAULTS:
+            assert master.params[name] == pytest.approx(default, rel=1e-6), name
+    finally:
+        master.close()
+
+
 def test_param_read_by_name_and_index(gcs):
     mark = gcs.mark()
     gcs.send("param_request_read_send", 1, 1, b"HPG_VNE", -1)
