@@ -486,6 +486,9 @@ def test_run_planned_shape(flown_run, flight):
     assert (run["flight_id"], run["card_id"], run["card_index"]) == (flight["id"], "acc-card", 0)
     assert run["upload"] is None and run["interrupted"] is False and run["created_by"] == "acc_director"
     assert [h["state"] for h in run["history"]] == ["planned"]
+    iso_utc = r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d+)?Z"  # docs/api.md: UTC ISO 8601
+    for stamp in (run["created_at"], run["updated_at"], run["history"][0]["at"], flight["opened_at"]):
+        assert re.fullmatch(iso_utc, stamp), stamp
 
 
 def test_run_wrong_state_and_role_refusals(flown_run):
