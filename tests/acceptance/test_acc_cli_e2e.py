@@ -253,3 +253,44 @@ def test_demo_with_an_unknown_manoeuvre_is_one_line_exit_2(tmp_path):
     proc = run_hapgs("demo", "--out", str(tmp_path / "demo"), "--manoeuvre", "nope", timeout=90)
     line = assert_one_line_error(proc)
     assert "nope" in line
+
+
+def test_serve_flies_an_external_vehicle(sitl_port, tmp_path):
+    """README / docker: `hapgs serve --mavlink CONNECTION` against a separate autopilot process."""
+    import time
+
+    import httpx
+
+    from acc_support import Background, free_port, wait_http
+
+    data = tmp_path / "ext"
+    token = run_hapgs("token", "create", "--role", "director", "--name", "acc_ext", "--data", str(data))
+    assert token.returncode == 0, token.stderr
+    port = free_port()
+    serve = Background(["serve", "--data", str(data), "--port", str(port),
+                        "--mavlink", f"udpout:127.0.0.1:{sitl_port}"])
+    try:
+        base = f"http://127.0.0.1:{port}/api/v1"
+        wait_http(f"{base}/health", timeout_s=30)
+        headers = {"Authorization": f"Bearer {token.stdout.strip().splitlines()[-1]}"}
+        with httpx.Client(base_url=base, headers=headers, timeout=30) as api:
+            deadline = time.monotonic() + 15
+            while not api.get("/health").json()["vehicle_link"] and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert api.get("/health").json()["vehicle_link"] is True
+            assert api.post("/flights", json={"name": "external"}).status_code == 201
+            run = api.post("/runs", json={"manoeuvre_id": "rud-doublet-short-left"}).json()
+            upload = api.post(f"/runs/{run['id']}/upload")
+            assert upload.status_code == 200, upload.text
+            assert api.post(f"/runs/{run['id']}/arm").status_code == 200
+            deadline = time.monotonic() + 20
+            while (start := api.post(f"/runs/{run['id']}/start")).status_code != 200:
+                assert start.json()["error"] == "prestart_failed" and time.monotonic() < deadline, start.text
+                time.sleep(0.5)
+            deadline = time.monotonic() + 15
+            while (state := api.get(f"/runs/{run['id']}").json()["state"]) not in {"completed", "aborted", "failed"}:
+                assert time.monotonic() < deadline, state
+                time.sleep(0.3)
+            assert state == "completed"
+    finally:
+        serve.stop()
