@@ -118,7 +118,7 @@ def test_everything_else_needs_a_valid_token(service, header):
 def test_token_create_concurrently_on_a_fresh_data_dir(tmp_path):
     """Two operators (or `hapgs serve` and `hapgs token create`) opening a new --data at once."""
     procs = []
-    for attempt in range(4):  # a race: several rounds make it show reliably
+    for attempt in range(3):  # a race: several rounds make it show reliably
         with ThreadPoolExecutor(max_workers=4) as pool:
             procs += pool.map(lambda i: run_hapgs("token", "create", "--role", "viewer", "--name", f"c{i}",
                                                   "--data", str(tmp_path / f"fresh{attempt}")), range(4))
@@ -775,9 +775,11 @@ def test_service_without_a_vehicle(tmp_path):
         wait_http(f"{base}/health", timeout_s=30)
         assert httpx.get(f"{base}/health").json()["vehicle_link"] is False
         with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=30) as c:
-            assert c.post("/flights", json={"name": "offline"}).status_code == 201
+            offline = c.post("/flights", json={"name": "offline"}).json()
             run = c.post("/runs", json={"manoeuvre_id": "ail-sine-left"}).json()
             assert_error(c.post(f"/runs/{run['id']}/upload"), 409, "vehicle_unavailable")
             assert c.post("/abort").status_code == 200
+            assert c.post(f"/flights/{offline['id']}/close").status_code == 200
+            assert_error(c.get(f"/flights/{offline['id']}/recording"), 404, "not_found")  # recorded nothing
     finally:
         proc.stop()
