@@ -763,6 +763,44 @@ def test_param_set_not_finite_is_refused(gcs):
     assert echo.param_value == 14.5
 
 
+def test_free_response_time_holds_trim_in_running_then_completes(gcs, ftp):
+    """docs/protocol.md HPG_FREE_S: after the last sample trim is held open loop (RUNNING,
+    PLY_IDX = last sample), then COMPLETED; the commanded surface is the table value exactly."""
+    content_hash = "sha256:" + hashlib.sha256(b"free").hexdigest()
+    rows = ramp_rows(3.0, step_deg=0.25, hold=10)
+    table_values = {round(r[2], 6) for r in rows}
+    data = make_table(rows, content_hash=content_hash)
+    ftp_put(ftp, data, "/hapgs/manoeuvre_1.csv")
+    mark = gcs.mark()
+    gcs.send("param_set_send", 1, 1, b"HPG_FREE_S", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", lambda m: m.param_id == "HPG_FREE_S" and m.param_value == 1.0, since=mark)
+    try:
+        assert gcs.command(LOAD, *load_params(data, content_hash, slot=1))[0].result == ACCEPTED
+        assert gcs.command(ARM, 1)[0].result == ACCEPTED
+        mark = gcs.mark()
+        assert gcs.command(START)[0].result == ACCEPTED
+        started = time.monotonic()
+        gcs.wait_player_state(COMPLETED, since=mark, timeout_s=5)
+        elapsed = time.monotonic() - started
+        assert elapsed >= len(rows) / 100 + 0.8, elapsed  # table + ~1 s free response
+        during = gcs.since(mark)
+        indices = [m.value for m in during if m.get_type() == "NAMED_VALUE_INT" and m.name == "PLY_IDX" and m.value >= 0]
+        assert indices.count(len(rows) - 1) >= 5  # held at the last sample for ~1 s (10 Hz reports)
+        running = False
+        commanded = []
+        for m in during:
+            if m.get_type() == "NAMED_VALUE_INT" and m.name == "PLY_STATE":
+                running = m.value == RUNNING
+            elif running and m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 2:
+                commanded.append(m.data[2])
+        assert commanded and max(commanded) == pytest.approx(3.0, abs=1e-6)
+        assert all(any(abs(v - t) < 1e-5 for t in table_values) for v in commanded)
+    finally:
+        mark = gcs.mark()
+        gcs.send("param_set_send", 1, 1, b"HPG_FREE_S", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        gcs.wait("PARAM_VALUE", lambda m: m.param_id == "HPG_FREE_S" and m.param_value == 0.0, since=mark)
+
+
 def test_command_int_is_handled_like_command_long(gcs, ftp):
     content_hash = "sha256:" + hashlib.sha256(b"int").hexdigest()
     data = make_table(ramp_rows(2.0), content_hash=content_hash)
