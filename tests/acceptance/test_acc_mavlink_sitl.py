@@ -634,8 +634,9 @@ def test_hand_made_table_verifies_and_reports_crc(gcs, ftp):
     assert (ack.result, ack.result_param2) == (ACCEPTED, 0)
     crc = zlib.crc32(data) & 0xFFFFFFFF
     gcs.wait_player_state(VERIFIED, since=mark, timeout_s=2)
-    reported = gcs.wait("NAMED_VALUE_INT", lambda m: m.name == "PLY_CRC", since=mark).value
-    assert reported & 0xFFFFFFFF == crc
+    # PLY_CRC: the CRC32 of the verified table as a signed int32 bit pattern (10 Hz and on change)
+    gcs.wait("NAMED_VALUE_INT", lambda m: m.name == "PLY_CRC" and m.value & 0xFFFFFFFF == crc, since=mark,
+             timeout_s=1.0)
     assert gcs.wait("STATUSTEXT", lambda m: "verified" in m.text, since=mark).severity == mavlink.MAV_SEVERITY_INFO
     ack, _ = gcs.command(START)
     assert (ack.result, ack.result_param2) == (DENIED, 8)  # 8 in VERIFIED
