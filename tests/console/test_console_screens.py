@@ -9,7 +9,7 @@ import warnings
 import httpx
 import pytest
 
-from conftest import screenshot, sign_in, sign_out
+from tests.console.conftest import screenshot, sign_in, sign_out
 
 pytestmark = pytest.mark.timeout(120)
 

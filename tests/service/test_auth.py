@@ -5,7 +5,7 @@ from __future__ import annotations
 import sqlite3
 
 import pytest
-from conftest import Api, TestClient
+from tests.service.conftest import Api, TestClient
 
 from groundstation.app.core.config import Settings
 from groundstation.app.core.security import split_token

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import Api
+from tests.service.conftest import Api
 
 TABLE5_IDS = {
     "stab-13211-long-up", "stab-13211-long-down", "stab-13211-short-up", "stab-13211-short-down",

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import Api
+from tests.service.conftest import Api
 
 REPO = Path(__file__).resolve().parents[2]
 

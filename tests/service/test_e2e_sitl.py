@@ -13,7 +13,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import Api, TestClient
+from tests.service.conftest import Api, TestClient
 from mcap.reader import make_reader
 
 from groundstation.app.core.config import Settings

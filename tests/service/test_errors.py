@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 
 import pytest
-from conftest import Api
+from tests.service.conftest import Api
 
 ENDPOINTS = [
     ("post", "/catalogue/proposals", "engineer"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import base64
 
 import pytest
-from conftest import Api
+from tests.service.conftest import Api
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -55,7 +55,7 @@ def test_rehearsal_of_a_card_and_bad_requests(api: Api) -> None:
 
 
 def test_envelope_rules_file_sets_the_limits_and_is_logged(tmp_path, tokens) -> None:
-    from conftest import TestClient
+    from tests.service.conftest import TestClient
 
     from groundstation.app.core.config import Settings
     from groundstation.app.main import create_app

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import Api, TestClient
+from tests.service.conftest import Api, TestClient
 
 from groundstation.app.main import create_app
 from groundstation.app.services.runs import ACTIVE, TERMINAL, TRANSITIONS, allowed_from
