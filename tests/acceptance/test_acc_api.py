@@ -398,6 +398,19 @@ def test_rehearsal_flags_the_over_strong_manoeuvre(clients, strong_proposal):
     assert base64.b64decode(result["plot_png_base64"])[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_rehearsal_turbulence_is_seeded(clients):
+    def fly(**extra):
+        r = clients["engineer"].post("/rehearsals", json={"manoeuvre_ids": ["rud-doublet-short-left"], "plots": False,
+                                                          **extra})
+        assert r.status_code == 200, r.text
+        return r.json()["results"][0]["peaks"]
+
+    gusty = fly(turbulence=True, seed=5)
+    assert fly(turbulence=True, seed=5) == gusty
+    assert fly(turbulence=True, seed=6) != gusty
+    assert fly() != gusty
+
+
 def test_rehearsal_unknown_id_is_404(clients):
     assert_error(clients["engineer"].post("/rehearsals", json={"manoeuvre_ids": ["nope"]}), 404, "not_found")
 

@@ -55,7 +55,8 @@ def test_cli_user_mistakes_are_one_line_exit_2(args, needle):
 def recording(sitl_port, tmp_path_factory):
     out = tmp_path_factory.mktemp("acc-record") / "bench.mcap"
     proc = run_hapgs("record", "--mavlink", f"udpout:127.0.0.1:{sitl_port}", "--out", str(out),
-                     "--duration", "3", "--heartbeat", timeout=40)
+                     "--duration", "3", "--heartbeat", "--flight-id", "ACC-7", "--aircraft", "HAP-alpha",
+                     "--operator", "acceptance", timeout=40)
     assert proc.returncode == 0, proc.stderr[-1500:]
     assert str(out) in proc.stdout + proc.stderr  # it says where the file is
     return out
@@ -70,6 +71,10 @@ def test_record_writes_an_indexed_mcap_with_raw_frames_and_channels(recording):
         assert summary is not None and summary.statistics.message_count > 500
         topics = {c.topic for c in summary.channels.values()}
         attachments = [a.name for a in reader.iter_attachments()]
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    flight = metadata.get("flight", {})
+    assert (flight.get("flight_id"), flight.get("aircraft"), flight.get("operator")) == \
+        ("ACC-7", "HAP-alpha", "acceptance"), metadata
     assert {"/mavlink/raw", "/mavlink/HEARTBEAT", "/mavlink/ATTITUDE", "/eng/FHP"} <= topics, sorted(topics)
     assert any("channel_map" in name for name in attachments), attachments
 
