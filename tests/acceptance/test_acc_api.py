@@ -26,7 +26,15 @@ ROLES = ["viewer", "engineer", "approver", "director"]
 FIRST_FLIGHT = ["stab-13211-long-up", "stab-13211-long-down", "stab-13211-short-up", "stab-13211-short-down",
                 "ail-121-left", "ail-121-right", "rud-doublet-long-left", "rud-doublet-long-right",
                 "rud-doublet-short-left", "rud-doublet-short-right"]
-PRESTART_CHECKS = {"link", "mode", "v_tas_band", "v_tas_steady", "wings_level", "no_alert"}
+def documented_prestart_checks() -> set[str]:
+    """The check names of the `/start` row of docs/api.md."""
+    row = next(line for line in (ROOT / "docs/api.md").read_text().splitlines() if "/start` | armed" in line)
+    names = set(re.findall(r"`([a-z_]+)`:", row))
+    assert {"link", "mode", "v_tas_band", "v_tas_steady", "wings_level", "no_alert"} <= names, names
+    return names
+
+
+PRESTART_CHECKS = documented_prestart_checks()
 TERMINAL = {"completed", "aborted", "failed"}
 
 
