@@ -97,9 +97,16 @@ class Recording:
         except (McapError, ValueError, EOFError) as exc:
             self._file.close()
             raise RecordingError(f"{self.path} has no readable index ({exc}); run `hapgs mcap recover {self.path}`") from exc
-        if self.summary is None or not self.summary.chunk_indexes:
+        if self.summary is None:
             self._file.close()
             raise RecordingError(f"{self.path} has no summary/index (truncated?); run `hapgs mcap recover {self.path}`")
+        if not self.summary.chunk_indexes:
+            # a complete file that was closed cleanly with nothing in it is empty, not broken
+            count = self.summary.statistics.message_count if self.summary.statistics else 0
+            self._file.close()
+            if count == 0:
+                raise RecordingError(f"{self.path} is a complete recording with no messages: nothing was received")
+            raise RecordingError(f"{self.path} has no chunk index; run `hapgs mcap recover {self.path}`")
         self.topics = {c.topic: c for c in self.summary.channels.values()}  # the last channel of a topic
         self._channels_of: dict[str, list[Any]] = defaultdict(list)  # a topic re-registered (new map) has several
         for channel in self.summary.channels.values():
