@@ -548,6 +548,11 @@ def test_card_entry_shows_its_last_run(clients, flown_run):
 def test_runs_list_filters(clients, flown_run):
     runs = clients["viewer"].get("/runs", params={"state": "completed", "limit": 100}).json()
     assert flown_run["final"]["id"] in [r["id"] for r in runs] and all(r["state"] == "completed" for r in runs)
+    flight_id = flown_run["final"]["flight_id"]
+    of_flight = clients["viewer"].get("/runs", params={"flight_id": flight_id}).json()
+    assert of_flight and all(r["flight_id"] == flight_id for r in of_flight)
+    assert clients["viewer"].get("/runs", params={"flight_id": 99999}).json() == []
+    assert len(clients["viewer"].get("/runs", params={"limit": 1}).json()) == 1
 
 
 def test_audit_records_transitions_and_vehicle_commands(clients, flown_run):
@@ -650,6 +655,7 @@ def test_live_stream_rates(service):
     assert 5 <= count.get("telemetry", 0) <= 33, count
     assert count.get("envelope", 0) <= 33, count
     assert 1 <= count.get("vehicle", 0) <= 5, count
+    assert 2 <= count.get("run", 0) <= 8, count  # on change and 1 Hz
 
 
 def test_live_stream_messages(service):
