@@ -279,6 +279,34 @@ def test_tcpin_link_serves_a_pymavlink_tcp_client():
         process.stop()
 
 
+def test_tcp_link_connects_to_a_ground_station_server():
+    """docs/protocol.md: `tcp:127.0.0.1:PORT` (the vehicle connects to a TCP server)."""
+    import socket
+
+    from acc_support import Background
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(15)
+    process = Background(["sitl", "--mavlink", f"tcp:127.0.0.1:{server.getsockname()[1]}"])
+    try:
+        conn, _ = server.accept()
+        with conn:
+            conn.settimeout(5)
+            parser = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            seen = set()
+            deadline = time.monotonic() + 5
+            while not {"HEARTBEAT", "ATTITUDE"} <= seen and time.monotonic() < deadline:
+                for msg in parser.parse_buffer(conn.recv(65536)) or []:
+                    seen.add(msg.get_type())
+            assert "HEARTBEAT" in seen and "ATTITUDE" in seen, seen
+    finally:
+        process.stop()
+        server.close()
+
+
 def test_speedup_runs_vehicle_time_faster_than_wall_time():
     """`hapgs sitl --speedup N`: N times real time; the streams stay due every interval of vehicle time."""
     process, port = start_sitl("--speedup", "4")
