@@ -147,12 +147,15 @@ class RunControl:
     def abort(self, operator: Operator, reason: str) -> tuple[RunRow | None, AbortOutcome]:
         """Abort whatever runs: the vehicle first (fast), then the run record."""
         outcome = AbortOutcome(acked=False, attempts=0, latency_ms=None)
+        # which run this abort ends is fixed when it comes in: the vehicle's own ABORTED report
+        # may reach the run record before this thread does, and must not hide it from the answer
+        active = self.runs.current()
         if self.vehicle is not None:
             try:
                 outcome = self.vehicle.abort(reason, actor=operator.name)
             except Exception:
                 logger.exception("abort command failed")
-        run = self.runs.current()
+        run = self.runs.current() or (self.runs.get(active.id) if active is not None else None)
         if run is not None:
             run = self.runs.try_transition(run.id, "aborted", operator, reason=f"abort by {operator.name}: {reason}") \
                 or self.runs.get(run.id)
