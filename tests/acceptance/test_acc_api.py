@@ -744,10 +744,12 @@ def test_closed_flight_recording_is_an_mcap_with_metadata_and_events(clients, fl
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         events = [msg.data for _, _, msg in reader.iter_messages(topics=["/events"])]
     assert {"/mavlink/raw", "/mavlink/tx_raw", "/events"} <= topics
+    assert any(t.startswith("/eng/") for t in topics) and "/mavlink/ATTITUDE" in topics  # decoded channels
     meta = metadata["flight"]
     assert meta["hapgs.flight_id"] == str(flight["id"]) and meta["hapgs.flight_name"] == "ACC-01"
     assert meta["hapgs.opened_by"] == "acc_director" and meta["site"] == "loopback"
     joined = b"\n".join(events)
+    assert b"ail-sine-left" in joined  # the events name their manoeuvre
     for name in (b"upload.done", b"manoeuvre.start", b"manoeuvre.end", b"manoeuvre.abort", b"envelope.abort",
                  b"command."):
         assert name in joined, name
