@@ -96,8 +96,13 @@ class Background:
         with self._cv:
             return "\n".join(self.lines)
 
-    def stop(self) -> int | None:
-        """SIGINT (Ctrl-C, the documented way to stop), then SIGTERM, then SIGKILL; returns the code."""
+    def stop(self, *, kill: bool = False) -> int | None:
+        """SIGINT (Ctrl-C, the documented way to stop), then SIGTERM, then SIGKILL; returns the code.
+
+        ``kill=True`` goes straight to SIGKILL (where the test is not about a clean shutdown)."""
+        if kill and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
         if self.proc.poll() is None:
             for sig, wait_s in ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
                 try:

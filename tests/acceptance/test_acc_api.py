@@ -811,7 +811,7 @@ def test_service_without_a_vehicle(tmp_path):
             assert c.post(f"/flights/{offline['id']}/close").status_code == 200
             assert_error(c.get(f"/flights/{offline['id']}/recording"), 404, "not_found")  # recorded nothing
     finally:
-        proc.stop()
+        proc.stop(kill=True)
 
 
 def test_abort_to_a_silent_vehicle_is_resent_and_reported_unacked(tmp_path):
@@ -841,5 +841,5 @@ def test_abort_to_a_silent_vehicle_is_resent_and_reported_unacked(tmp_path):
         silent.settimeout(0.5)
         assert silent.recv(65536)[0] == 0xFD  # the ABORTs (and heartbeats) did go out, MAVLink 2
     finally:
-        proc.stop()
+        proc.stop(kill=True)
         silent.close()

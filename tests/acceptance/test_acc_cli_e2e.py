@@ -298,4 +298,4 @@ def test_serve_flies_an_external_vehicle(sitl_port, tmp_path):
                 time.sleep(0.3)
             assert state == "completed"
     finally:
-        serve.stop()
+        serve.stop(kill=True)
