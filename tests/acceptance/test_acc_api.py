@@ -419,6 +419,27 @@ def test_rehearsal_turbulence_is_seeded(clients):
     assert fly() != gusty
 
 
+def test_abort_is_not_queued_behind_a_slow_rehearsal(clients):
+    """docs/api.md: the abort endpoint has its own thread pool; slow requests cannot queue it."""
+    import threading
+
+    done = threading.Event()
+
+    def slow():
+        clients["engineer"].post("/rehearsals", json={"manoeuvre_ids": ["stab-sweep-up", "ail-sweep-left"],
+                                                      "plots": True})
+        done.set()
+
+    worker = threading.Thread(target=slow)
+    worker.start()
+    time.sleep(0.3)
+    r = clients["viewer"].post("/abort", json={"reason": "during a rehearsal"})
+    aborted_while_busy = not done.is_set()
+    worker.join(60)
+    assert r.status_code == 200 and r.json()["acked"] is True
+    assert aborted_while_busy, "the abort answered only after the rehearsal finished"
+
+
 def test_rehearsal_unknown_id_is_404(clients):
     assert_error(clients["engineer"].post("/rehearsals", json={"manoeuvre_ids": ["nope"]}), 404, "not_found")
 
