@@ -126,6 +126,7 @@ def vehicle_main(conn, load_factor: int, n_markers: int) -> None:
     tick, fhp_id, marker_id, next_marker = 0, 0, 0, 0
     period = 0.01
     t_next = time.monotonic()
+    t_boot = t_next  # vehicle time stamps count from here: SERVO_OUTPUT_RAW.time_usec is a uint32
     while True:
         if conn.poll():
             command = conn.recv()
@@ -141,28 +142,29 @@ def vehicle_main(conn, load_factor: int, n_markers: int) -> None:
         with lock:
             mode, t0 = state["mode"], state["ramp_t0"]
         v_tas = 10.0 - 4.0 * (t - t0) if mode == "ramp" else 10.0
+        t_vehicle = t - t_boot
         for copy in range(load_factor):
             for array_id in (2, 3, 4, 5):
                 data = list(zeros)
                 if array_id == 5:
                     data[0] = 1.0
-                send(mavlink.MAVLink_debug_float_array_message(int(t * 1e6), b"A", array_id, data))
-            send(mavlink.MAVLink_highres_imu_message(int(t * 1e6), 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 1000, 0, 0, 0, 0))
+                send(mavlink.MAVLink_debug_float_array_message(int(t_vehicle * 1e6), b"A", array_id, data))
+            send(mavlink.MAVLink_highres_imu_message(int(t_vehicle * 1e6), 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 1000, 0, 0, 0, 0))
         data = list(zeros)
         data[0] = v_tas
         fhp_id += 1
         data[57] = float(fhp_id)
-        fhp_send[fhp_id] = send(mavlink.MAVLink_debug_float_array_message(int(t * 1e6), b"FHP", 1, data))
+        fhp_send[fhp_id] = send(mavlink.MAVLink_debug_float_array_message(int(t_vehicle * 1e6), b"FHP", 1, data))
         if tick % 2 == 0:
-            send(mavlink.MAVLink_attitude_message(int(t * 1e3), 0, 0, 0, 0, 0, 0))
-            send(mavlink.MAVLink_servo_output_raw_message(int(t * 1e6), 0, *([1500] * 8)))
+            send(mavlink.MAVLink_attitude_message(int(t_vehicle * 1e3), 0, 0, 0, 0, 0, 0))
+            send(mavlink.MAVLink_servo_output_raw_message(int(t_vehicle * 1e6), 0, *([1500] * 8)))
         if tick % 5 == 0:
-            send(mavlink.MAVLink_scaled_pressure_message(int(t * 1e3), 1000.0, 0.6, 2000))
+            send(mavlink.MAVLink_scaled_pressure_message(int(t_vehicle * 1e3), 1000.0, 0.6, 2000))
         if tick % 10 == 0:
             send(mavlink.MAVLink_vfr_hud_message(v_tas, v_tas, 0, 50, 100.0, 0.0))
-            send(mavlink.MAVLink_global_position_int_message(int(t * 1e3), 0, 0, 100000, 100000, 0, 0, 0, 0))
+            send(mavlink.MAVLink_global_position_int_message(int(t_vehicle * 1e3), 0, 0, 100000, 100000, 0, 0, 0, 0))
             for name in (b"PLY_STATE", b"PLY_IDX", b"PLY_CRC", b"PLY_ABRT"):
-                send(mavlink.MAVLink_named_value_int_message(int(t * 1e3), name, 0))
+                send(mavlink.MAVLink_named_value_int_message(int(t_vehicle * 1e3), name, 0))
         if tick % 100 == 0:
             send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC,
                                                    0, 0, mavlink.MAV_STATE_ACTIVE, 3))
