@@ -372,8 +372,9 @@ def test_param_read_by_name_and_index(gcs):
     assert gcs.wait("PARAM_VALUE", lambda m: m.param_id == "HPG_VNE", since=mark).param_value == 14.5
     mark = gcs.mark()
     gcs.send("param_request_read_send", 1, 1, b"", 2)
-    pv = gcs.wait("PARAM_VALUE", since=mark)
-    assert (pv.param_id, pv.param_index) == ("HPG_VOMAX", 2)
+    # (answers go to every peer the vehicle has heard from, so skip other tests' late PARAM_VALUEs)
+    pv = gcs.wait("PARAM_VALUE", lambda m: m.param_index == 2, since=mark)
+    assert (pv.param_id, pv.param_value) == ("HPG_VOMAX", 11.0)
 
 
 def test_param_set_in_range_out_of_range_and_unknown(gcs):
