@@ -68,8 +68,9 @@ class CommandHandler:
             self.vehicle.counters["command_retries"] += 1
             self.vehicle.send(self._last[1])
             return
+        after: Any = None
         try:
-            self._run(msg.command, params)
+            after = self._run(msg.command, params)
             result, reason = mavlink.MAV_RESULT_ACCEPTED, 0
         except _Ack as ack:
             result, reason = ack.result, ack.reason
@@ -83,17 +84,22 @@ class CommandHandler:
                                                       msg.get_srcSystem(), msg.get_srcComponent())
         self._last = (source, ack_msg)
         self.vehicle.send(ack_msg)
+        if after is not None:
+            after()  # a requested message goes out after its ack (docs/protocol.md)
 
-    def _run(self, command: int, p: tuple[float, ...]) -> None:
+    def _run(self, command: int, p: tuple[float, ...]) -> Any:
+        """Execute ``command``; may return a callable to run once the ack has been sent."""
         v = self.vehicle
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not v.set_message_interval(int(p[0]), p[1]):
                 raise _Ack(mavlink.MAV_RESULT_DENIED, Reason.UNKNOWN_COMMAND)
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            if not v.emit(int(p[0])):
+            message_id = int(p[0])
+            if not v.can_emit(message_id):
                 raise _Ack(mavlink.MAV_RESULT_DENIED, Reason.UNKNOWN_COMMAND)
+            return lambda: v.emit(message_id)
         elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            v.send(self.autopilot_version())
+            return lambda: v.send(self.autopilot_version())
         elif command == CMD_LOAD:
             self._load(p)
         elif command in (CMD_ARM, CMD_START):

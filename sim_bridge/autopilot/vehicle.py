@@ -269,6 +269,10 @@ class VehicleCore:
         """Current interval of a stream, µs (-1 disabled)."""
         return self._interval_us.get(message_id, -1)
 
+    def can_emit(self, message_id: int) -> bool:
+        """True if REQUEST_MESSAGE can be served for ``message_id``."""
+        return message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION or message_id in DEFAULT_RATES_HZ
+
     def emit(self, message_id: int) -> bool:
         """Send one instance of ``message_id`` now (REQUEST_MESSAGE); False if not available."""
         if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
