@@ -320,6 +320,15 @@ def run_demo(
     from telemetry.replay import replay_recording
     from telemetry.rerun_view import RerunView, parse_rerun_mode
 
+    from manoeuvre_lib import load_catalogue
+
+    if manoeuvre_ids:
+        catalogue = load_catalogue()
+        for manoeuvre_id in manoeuvre_ids:
+            catalogue.get_entry(manoeuvre_id)  # UnknownManoeuvreError (a LookupError) before anything starts
+    elif card_id != "first-flight":
+        raise LookupError(f"--card {card_id!r}: the demo's fresh service holds only the built-in card "
+                          f"'first-flight'; fly other entries with --manoeuvre ID")
     out = Path(out_dir).resolve()
     data_dir = out / "data"
     if (data_dir / "hapgs.sqlite3").exists():

@@ -6,6 +6,7 @@ import argparse
 import ipaddress
 import logging
 import re
+import socket
 import sys
 from pathlib import Path
 
@@ -130,6 +131,9 @@ def _serve(args: argparse.Namespace) -> int:
         mode, mavlink = "off", None
     else:
         mode = "connect"
+        from telemetry.transports import parse_connection
+
+        parse_connection(mavlink)  # refuse a bad connection string with one line, before anything starts
     settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin),
                         envelope_rules_path=args.envelope_rules)
     settings.envelope_rules()  # refuse a bad rules file with one line, before anything starts
@@ -144,10 +148,23 @@ def _serve(args: argparse.Namespace) -> int:
     finally:
         db.close()
     app = create_app(settings)
-    print(f"hapgs: serving on http://{args.host}:{args.port}/ (API /api/v1, data {args.data}, vehicle {mode}"
-          f"{' ' + mavlink if mavlink else ''})", file=sys.stderr)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info", ws="websockets-sansio"
-                if _has_sansio() else "auto")
+    # bind first, so a port in use is one line and --port 0 prints the port the OS chose
+    family = socket.AF_INET6 if ":" in args.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((args.host, args.port))
+    except OSError as exc:
+        sock.close()
+        raise ValueError(f"--port {args.port} on {args.host} cannot be bound: {exc.strerror or exc}") from exc
+    port = sock.getsockname()[1]
+    print(f"hapgs: serving on http://{args.host}:{port}/ (API /api/v1, data {args.data}, vehicle {mode}"
+          f"{' ' + mavlink if mavlink else ''})", file=sys.stderr, flush=True)
+    config = uvicorn.Config(app, log_level="info", ws="websockets-sansio" if _has_sansio() else "auto")
+    try:
+        uvicorn.Server(config).run(sockets=[sock])
+    finally:
+        sock.close()
     return 0
 
 
