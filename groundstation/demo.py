@@ -76,6 +76,11 @@ class _Service:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
+    @property
+    def services(self) -> Any:
+        """The running app's service container (built by ``create_app``'s lifespan)."""
+        return self._server.config.app.state.services
+
     def start(self, *, timeout_s: float = 30.0) -> None:
         self._thread.start()
         deadline = time.monotonic() + timeout_s
@@ -403,7 +408,7 @@ def _set_free_response(service: _Service, seconds: float, progress: Progress) ->
     """PARAM_SET ``HPG_FREE_S`` on the vehicle over the service's MAVLink link, confirmed by PARAM_VALUE."""
     from telemetry.mavlink import mavlink
 
-    link = service._server.config.app.state.services.vehicle.link
+    link = service.services.vehicle.link
     for _attempt in range(3):
         link.send(mavlink.MAVLink_param_set_message(1, 1, b"HPG_FREE_S", float(seconds), mavlink.MAV_PARAM_TYPE_REAL32))
         try:
@@ -420,8 +425,7 @@ def _attach_live_view(service: _Service, mode: Any, view_cls: Any, progress: Pro
     """Feed the service's live engineering channels into a Rerun view while flying."""
     from telemetry.stream import EngineeringStream
 
-    services = service._server.config.app.state.services  # the app built by create_app
-    vehicle = services.vehicle
+    vehicle = service.services.vehicle
     if vehicle is None or getattr(vehicle, "channel_map", None) is None:
         progress("live Rerun view unavailable: no vehicle channel map")
         return None

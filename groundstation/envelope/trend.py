@@ -94,6 +94,11 @@ class _History:
     def last_t_s(self) -> float | None:
         return self.line[-1][0] if self.line else None
 
+    @property
+    def last_value(self) -> float | None:
+        """The newest sample as measured (no fit)."""
+        return self.line[-1][1] if self.line else None
+
     def _rebase(self, t_ref: float) -> None:
         self._t_ref = t_ref
         self._s1 = self._s2 = self._sx = self._s1x = 0.0

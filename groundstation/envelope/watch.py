@@ -240,7 +240,7 @@ class EnvelopeWatch:
         # The least-squares line's end value overshoots a peak (a rising, rounding-off load is
         # concave) and false-aborted an approved short rudder doublet at 51 % whose load
         # never exceeded 44 %; the line still gives the rate for the time-to-limit.
-        ratio, rate = history.line[-1][1], trend.rate_per_s
+        ratio, rate = history.last_value, trend.rate_per_s
         margins["load_ratio"] = r.load_ratio_limit - ratio
         ttl["load_ratio"] = _time_to(r.load_ratio_limit - ratio, rate)
         if ratio >= r.load_ratio_limit:
