@@ -122,13 +122,20 @@ class MavlinkLink:
         self._batched = bool(getattr(transport, "batched", False))
         self._flush_tokens: dict[int, threading.Event] = {}
         self._tokens = itertools.count(1)
+        self._token_lock = threading.Lock()
+        self._tokens_closed = False
         self._closing = threading.Event()
         self._heartbeat_stop: threading.Event | None = None
         self.failure: Exception | None = None
-        self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
-        self._decoder = threading.Thread(target=self._decode_loop, name="mavlink-decoder", daemon=True)
+        if self._batched:
+            # the pump process already drains the socket: one thread reads its pipe and decodes
+            self._reader = threading.Thread(target=self._read_and_decode_batches, name="mavlink-decoder", daemon=True)
+            self._decoder = None
+        else:
+            self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
+            self._decoder = threading.Thread(target=self._decode_loop, name="mavlink-decoder", daemon=True)
+            self._decoder.start()
         self._reader.start()
-        self._decoder.start()
 
     # ----------------------------------------------------------------- public API
     @property
@@ -254,9 +261,12 @@ class MavlinkLink:
     def flush(self, *, timeout_s: float = 5.0) -> None:
         """Block until everything received before this call has been decoded and delivered."""
         marker = threading.Event()
-        if self._batched and self._reader.is_alive():
-            token = next(self._tokens)
-            self._flush_tokens[token] = marker
+        if self._batched:
+            with self._token_lock:
+                if self._tokens_closed:
+                    return  # the decode thread has stopped: nothing more will be delivered
+                token = next(self._tokens)
+                self._flush_tokens[token] = marker
             self._transport.send_flush_marker(token)  # comes back behind everything received so far
         elif self._reader.is_alive():
             self._flush_requests.put(marker)  # the reader drains the kernel buffer first
@@ -343,9 +353,12 @@ class MavlinkLink:
             return
         self.stop_heartbeat()
         self._closing.set()
-        self._reader.join(timeout=2.0)
-        self._queue.put(None)
-        self._decoder.join(timeout=30.0)
+        if self._decoder is None:
+            self._reader.join(timeout=30.0)  # it decodes the batch in hand, then stops
+        else:
+            self._reader.join(timeout=2.0)
+            self._queue.put(None)
+            self._decoder.join(timeout=30.0)
         self._transport.close()
 
     def __enter__(self) -> "MavlinkLink":
@@ -395,30 +408,27 @@ class MavlinkLink:
             while not flushes.empty():
                 put(flushes.get())
 
-    def _read_batches(self) -> None:
-        recv_batch, put = self._transport.recv_batch, self._queue.put
+    def _read_and_decode_batches(self) -> None:
+        recv_batch, decode = self._transport.recv_batch, self._decode_chunk
         try:
             while not self._closing.is_set():
-                records, tokens = recv_batch(0.05)
-                if not records:
-                    continue
-                if tokens:
-                    for recv_ns, data in records:
-                        if recv_ns < 0:
-                            marker = self._flush_tokens.pop(int.from_bytes(data, "little"), None)
-                            if marker is not None:
-                                put(marker)
-                        else:
-                            put((recv_ns, data))
-                else:
-                    put(records)  # one queue item per batch
+                for recv_ns, data in recv_batch(0.05):
+                    if recv_ns >= 0:
+                        decode(recv_ns, data)
+                        continue
+                    with self._token_lock:
+                        marker = self._flush_tokens.pop(int.from_bytes(data, "little"), None)
+                    if marker is not None:
+                        marker.set()
         except LinkError as exc:
             _log.warning("link receive stopped: %s", exc)
             self.failure = exc
         finally:
-            for marker in list(self._flush_tokens.values()):
-                put(marker)
-            self._flush_tokens.clear()
+            with self._token_lock:
+                self._tokens_closed = True
+                waiting, self._flush_tokens = list(self._flush_tokens.values()), {}
+            for marker in waiting:
+                marker.set()
 
     def _decode_loop(self) -> None:
         get, decode = self._queue.get, self._decode_chunk

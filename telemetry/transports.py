@@ -29,6 +29,8 @@ import threading
 from dataclasses import dataclass
 from typing import Protocol
 
+from telemetry.udp_pump import MARKER, UdpPump
+
 __all__ = [
     "ConnectionStringError",
     "LinkError",
@@ -175,9 +177,8 @@ class UdpTransport:
         self._buffer = bytearray(_MAX_DATAGRAM)
         self._pump = None
         self._marker_sock: socket.socket | None = None
+        self._marker_peer: tuple[str, int] | None = None
         if pump:
-            from telemetry.udp_pump import UdpPump
-
             try:
                 self._pump = UdpPump(self._sock)
             except OSError as exc:  # no subprocess possible: fall back to the reader thread
@@ -192,34 +193,28 @@ class UdpTransport:
         """Whether :meth:`recv_batch` (the pump) is in use."""
         return self._pump is not None
 
-    def recv_batch(self, timeout_s: float) -> tuple[list[tuple[int, bytes]], list[int]]:
-        """Datagrams the pump forwarded within ``timeout_s``, and flush tokens seen among them."""
+    def recv_batch(self, timeout_s: float) -> list[tuple[int, bytes]]:
+        """Datagrams the pump forwarded within ``timeout_s`` as ``(recv_ns, data)``.
+
+        A flush marker (see :meth:`send_flush_marker`) comes back in its place as
+        ``(-1, token)``.
+        """
         assert self._pump is not None
         try:
-            records = self._pump.read(timeout_s)
+            batch = self._pump.read(timeout_s, self._marker_peer)
         except EOFError as exc:
             raise LinkError(str(exc)) from exc
-        if not records:
-            return [], []
-        out: list[tuple[int, bytes]] = []
-        tokens: list[int] = []
-        peer = None
-        for recv_ns, data, source in records:
-            if source == self._marker_peer and data[:8] == _MARKER:
-                tokens.append(int.from_bytes(data[8:16], "little"))
-                out.append((-1, data[8:16]))  # keeps the marker's place in the order
-                continue
-            out.append((recv_ns, data))
-            peer = source
-        if self._listen and peer is not None:
-            self._peer = peer
-        return out, tokens
+        if batch is None:
+            return []
+        if self._listen and batch.last_peer is not None:
+            self._peer = batch.last_peer
+        return batch.records
 
     def send_flush_marker(self, token: int) -> None:
         """Send a marker datagram to ourselves; it comes back after everything before it."""
         assert self._marker_sock is not None
         host, port = self._sock.getsockname()
-        self._marker_sock.sendto(_MARKER + token.to_bytes(8, "little"), ("127.0.0.1" if host == "0.0.0.0" else host, port))
+        self._marker_sock.sendto(MARKER + token.to_bytes(8, "little"), ("127.0.0.1" if host == "0.0.0.0" else host, port))
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -259,9 +254,6 @@ class UdpTransport:
         if self._marker_sock is not None:
             self._marker_sock.close()
         self._sock.close()
-
-
-_MARKER = b"HPGFLUSH"
 
 
 def _log_fallback(exc: OSError) -> None:
