@@ -33,6 +33,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from telemetry.clock import ClockOffset, VehicleClocks
+from telemetry.fast_decode import FrameDecoder
 from telemetry.link_api import ReceivedMessage, Unsubscribe
 from telemetry.link_stats import LinkStats, SourceStats
 from telemetry.pending import LinkTimeout, PendingMessage
@@ -101,6 +102,7 @@ class MavlinkLink:
         self._transport = transport
         self._datagram = bool(transport.datagram)
         self._rx = new_codec(source_system, source_component)
+        self._frames = FrameDecoder(self._rx)
         self._tx = new_codec(source_system, source_component)
         self._tx_lock = threading.Lock()
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -451,8 +453,8 @@ class MavlinkLink:
         size = len(data)
         c["bytes"] += size
         if self._datagram and size >= 8 and not codec.buf_len():
-            # Fast path for the usual datagram holding exactly one whole frame: pymavlink's
-            # own MAVLink.decode (CRC check, unpack) without the byte-wise stream machinery.
+            # Fast path for the usual datagram holding exactly one whole frame: decoded into
+            # pymavlink's own message objects without the byte-wise stream machinery.
             magic = data[0]
             if magic == 0xFD:
                 frame_size = data[1] + 12 + (13 if data[2] & 0x01 else 0)
@@ -462,7 +464,7 @@ class MavlinkLink:
                 frame_size = -1
             if frame_size == size:
                 try:
-                    msg = codec.decode(bytearray(data))
+                    msg = self._frames.decode(data)
                 except mavlink.MAVError as exc:
                     msg = _BAD_DATA(data, exc.message)
                 self._handle(msg, recv_ns, data)
