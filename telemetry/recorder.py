@@ -81,6 +81,11 @@ class McapRecorder:
         Close a chunk after this many bytes, B.
     flush_interval_s : float
         Close the open chunk and flush at least this often, s (the SIGKILL loss bound).
+    name : str, optional
+        What error messages call the recording (default: the path, or "stream").
+    threaded : bool
+        Write from a thread of its own (default). ``False``: the caller writes by calling
+        :meth:`drain` often enough (the recorder process does, in its only thread).
     """
 
     def __init__(
@@ -91,8 +96,11 @@ class McapRecorder:
         metadata: Mapping[str, Mapping[str, str]] | None = None,
         chunk_size: int = 256 * 1024,
         flush_interval_s: float = 0.5,
+        name: str | None = None,
+        threaded: bool = True,
     ) -> None:
         self.path = Path(output) if isinstance(output, (str, Path)) else None
+        self._name = name or (str(self.path) if self.path is not None else "stream")
         self._stream = open(self.path, "wb") if self.path is not None else output  # noqa: SIM115
         if isinstance(self._stream, io.RawIOBase):
             self._stream = io.BufferedWriter(self._stream)
@@ -103,7 +111,6 @@ class McapRecorder:
         self._channel_map = channel_map
         self._typed: dict[str, tuple[int, ProtoCodec] | None] = {}
         self._arrays: dict[int, tuple[int, ProtoCodec, tuple[str, ...]] | None] = {}
-        self._array_indices: dict[int, tuple[int, ...]] = {}
         self._counts = dict.fromkeys(("raw", "typed", "eng", "events", "dropped", "flushes"), 0)
         self.error: RecorderDiskError | None = None
         self._unsubscribes: list[Unsubscribe] = []
@@ -118,8 +125,11 @@ class McapRecorder:
         if channel_map is not None:
             self._attach_channel_map(channel_map)
         self._writer.flush()
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
+        self._last_flush = time.monotonic_ns()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+            self._thread.start()
 
     # ------------------------------------------------------------------ public API
     def attach(self, link: Any) -> Unsubscribe:
@@ -182,6 +192,8 @@ class McapRecorder:
         """Block until everything queued so far is written and the file flushed."""
         marker = threading.Event()
         self._queue.put(marker)
+        if self._thread is None:
+            self.drain()
         if not marker.wait(timeout_s):
             raise TimeoutError(f"recorder did not flush within {timeout_s:g} s")
 
@@ -199,12 +211,16 @@ class McapRecorder:
         for unsub in self._unsubscribes:
             unsub()
         self._queue.put(None)
-        self._thread.join()
+        if self._thread is None:
+            while not self._step(block=False):
+                pass
+        else:
+            self._thread.join()
         if self.error is None:
             try:
                 self._writer.finish()
             except OSError as exc:
-                self.error = RecorderDiskError(f"could not finish {self.path or 'recording'}: {exc}")
+                self.error = RecorderDiskError(f"could not finish {self._name}: {exc}")
                 self.error.__cause__ = exc
         if self.path is not None or isinstance(self._stream, io.BufferedWriter):
             try:
@@ -221,39 +237,52 @@ class McapRecorder:
 
     # ------------------------------------------------------------------ writer thread
     def _run(self) -> None:
-        get = self._queue.get
-        last_flush = time.monotonic_ns()
-        while True:
-            timeout = max(0.0, (last_flush + self._flush_interval_ns - time.monotonic_ns()) / 1e9)
+        while not self._step(block=True):
+            pass
+
+    def _step(self, *, block: bool) -> bool:
+        """Write what is queued (waiting up to the next flush when ``block``); True on stop."""
+        timeout = max(0.0, (self._last_flush + self._flush_interval_ns - time.monotonic_ns()) / 1e9)
+        try:
+            item = self._queue.get(timeout=timeout) if block else self._queue.get_nowait()
+        except queue.Empty:
+            item = False
+        stop = item is None
+        markers = []
+        batch = []
+        while item is not None and item is not False:
+            if isinstance(item, threading.Event):
+                markers.append(item)
+            else:
+                batch.append(item)
+            if len(batch) >= 2048:
+                break
             try:
-                item = get(timeout=timeout)
+                item = self._queue.get_nowait()
             except queue.Empty:
-                item = False
-            stop = item is None
-            markers = []
-            batch = []
-            while item is not None and item is not False:
-                if isinstance(item, threading.Event):
-                    markers.append(item)
-                else:
-                    batch.append(item)
-                if len(batch) >= 2048:
-                    break
-                try:
-                    item = self._queue.get_nowait()
-                except queue.Empty:
-                    break
-                stop = stop or item is None
-            self._write_batch(batch)
-            now = time.monotonic_ns()
-            if markers or stop or now - last_flush >= self._flush_interval_ns:
-                self._guarded(self._writer.flush)
-                self._counts["flushes"] += 1
-                last_flush = now
-            for marker in markers:
-                marker.set()
-            if stop:
-                return
+                break
+            stop = stop or item is None
+        self._write_batch(batch)
+        now = time.monotonic_ns()
+        if markers or stop or now - self._last_flush >= self._flush_interval_ns:
+            self._guarded(self._writer.flush)
+            self._counts["flushes"] += 1
+            self._last_flush = now
+        for marker in markers:
+            marker.set()
+        return stop
+
+    def drain(self) -> float:
+        """Synchronous mode (``threaded=False``): write everything queued, flush when due.
+
+        Returns the seconds until the next flush is due (call again by then).
+        """
+        if self._thread is not None:
+            raise RuntimeError("drain() is for a recorder made with threaded=False")
+        while not self._queue.empty():
+            self._step(block=False)
+        self._step(block=False)
+        return max(0.0, (self._last_flush + self._flush_interval_ns - time.monotonic_ns()) / 1e9)
 
     def _write_batch(self, batch: list[Any]) -> None:
         if self.error is not None:
@@ -297,9 +326,9 @@ class McapRecorder:
             entry = self._register_array(msg.array_id)
         if entry is None:
             return
-        channel_id, codec, _names = entry
+        channel_id, encode, _names = entry
         t = received.recv_time_ns
-        self._writer.add_message(channel_id, t, codec.encode_array(received.vehicle_time_ns or 0, msg.data, self._array_indices[msg.array_id]), t)
+        self._writer.add_message(channel_id, t, encode(received.vehicle_time_ns or 0, msg.data), t)
         self._counts["eng"] += 1
 
     def _register_typed(self, msg: Any) -> tuple[int, ProtoCodec] | None:
@@ -327,8 +356,8 @@ class McapRecorder:
             f"/eng/{array.name}", "protobuf", schema_id,
             {"array_id": str(array_id), "units": json.dumps(units), "fields": json.dumps(fields)},
         )
-        self._array_indices[array_id] = tuple(c.index or 0 for c in channels)
-        self._arrays[array_id] = (channel_id, codec, tuple(p for p, _c in codec.fields))
+        encode = codec.array_encoder([c.index or 0 for c in channels])
+        self._arrays[array_id] = (channel_id, encode, tuple(p for p, _c in codec.fields))
         return self._arrays[array_id]
 
     def _write_command(self, item: tuple[Any, ...]) -> None:
@@ -372,6 +401,6 @@ class McapRecorder:
             self._fail(exc)
 
     def _fail(self, exc: OSError) -> None:
-        self.error = RecorderDiskError(f"recording {self.path or 'stream'} stopped: {exc}")
+        self.error = RecorderDiskError(f"recording {self._name} stopped: {exc}")
         self.error.__cause__ = exc
         _log.error("%s; what was flushed before stays readable (hapgs mcap recover)", self.error)

@@ -27,6 +27,7 @@ Example
 
 from __future__ import annotations
 
+import operator
 import re
 import struct
 from collections.abc import Sequence
@@ -46,6 +47,16 @@ _SCALARS = {
     "uint8_t": (_F.TYPE_FIXED32, "I", 5), "uint16_t": (_F.TYPE_FIXED32, "I", 5), "uint32_t": (_F.TYPE_FIXED32, "I", 5),
     "uint64_t": (_F.TYPE_FIXED64, "Q", 1), "uint8_t_mavlink_version": (_F.TYPE_FIXED32, "I", 5),
 }
+
+
+def _tuple_getter(make: Any, keys: Sequence[Any]) -> Any:
+    """``operator.attrgetter``/``itemgetter`` that always returns a tuple (also for 0 or 1 key)."""
+    if len(keys) >= 2:
+        return make(*keys)
+    if len(keys) == 1:
+        one = make(keys[0])
+        return lambda obj: (one(obj),)
+    return lambda obj: ()
 
 
 def _varint(value: int) -> bytes:
@@ -73,6 +84,7 @@ class _FastEncoder:
         template: list[object] = []
         # the last ``extra_count`` scalars are not message attributes: encode() gets them as ``extra``
         self._scalar_attrs = tuple(attr for _n, attr, _w, _c in scalars[:len(scalars) - extra_count])
+        self._get_scalars = _tuple_getter(operator.attrgetter, self._scalar_attrs)
         for number, _attr, wire, code in scalars:
             tag = _varint(number << 3 | wire)
             fmt += f"{len(tag)}s{code}"
@@ -83,15 +95,15 @@ class _FastEncoder:
                              for number, attr, code, length in arrays)
         self._blobs = tuple((attr, _varint(number << 3 | 2), kind) for number, attr, kind in blobs)
 
-    def encode_values(self, values: list[Any]) -> bytes:
+    def encode_values(self, values: Sequence[Any]) -> bytes:
         """Scalars only, given in field order."""
-        args = list(self._template)
+        args = self._template.copy()
         args[1::2] = values
         return self._struct.pack(*args)
 
     def encode(self, msg: Any, extra: tuple[int, ...]) -> bytes:
-        args = list(self._template)
-        args[1::2] = [getattr(msg, a) for a in self._scalar_attrs] + list(extra)
+        args = self._template.copy()
+        args[1::2] = self._get_scalars(msg) + extra
         out = self._struct.pack(*args)
         for attr, head, packer, length in self._arrays:
             values = getattr(msg, attr)
@@ -146,6 +158,13 @@ class ProtoCodec:
         """Serialize an engineering array sample (see :func:`array_codec`)."""
         assert self.fast is not None
         return self.fast.encode_values([vehicle_ns] + [data[i] for i in indices])
+
+    def array_encoder(self, indices: Sequence[int]) -> Any:
+        """``encode(vehicle_ns, data) -> bytes``, :meth:`encode_array` with the indices fixed (faster)."""
+        assert self.fast is not None
+        pick = _tuple_getter(operator.itemgetter, tuple(indices))
+        encode_values = self.fast.encode_values
+        return lambda vehicle_ns, data: encode_values((vehicle_ns,) + pick(data))
 
     def encode_values(self, values: dict[str, Any]) -> bytes:
         """Serialize a ready ``{field: value}`` mapping."""
