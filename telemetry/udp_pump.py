@@ -5,17 +5,34 @@ Why a process: in one interpreter, a reader thread that has to re-acquire the GI
 every ``recvfrom`` gets it only once per switch interval (5 ms) while the decoder is busy,
 so under load it reads ~200 datagrams/s and the kernel buffer overflows. The pump is a tiny
 stdlib-only Python process that shares the socket (``pass_fds``), reads every datagram as
-soon as it arrives, stamps it with ``time.time_ns()`` and streams records through a pipe:
+soon as it arrives, stamps it with its receive time (UTC, ns) and streams records through a
+pipe:
 
     u64 recv_time_ns | u32 peer IPv4 | u16 peer port | u16 length | datagram bytes
 
+How it receives, on Linux: ``recvmmsg`` through ``ctypes`` takes up to 64 datagrams per
+system call into preallocated 64 KiB slots (any UDP datagram fits, nothing is truncated),
+and ``SO_TIMESTAMPNS`` makes the kernel attach each datagram's arrival time (CLOCK_REALTIME)
+as a control message, so the stamp is when the datagram reached the socket, not when the
+pump got round to it. The per-datagram Python is a few unpacks, one header pack and one copy
+behind the header in the outgoing block. At high rates the wake-ups, not the datagrams, cost
+most (select, a pipe write and two context switches each, at ~3 datagrams per wake-up at
+50,000/s); so above 10,000 datagrams/s the pump pauses 1 ms after each drained round and the
+next round takes dozens at once. Only the forwarding waits (by at most that 1 ms, at those
+rates only): the kernel stamps stay exact. A datagram without a timestamp control message
+is stamped with ``time.time_ns()``.
+
+Fallback: where ``ctypes``, libc's ``recvmmsg`` or the system call is missing (not Linux,
+``ENOSYS``), or with ``HAPGS_PUMP_NO_MMSG=1`` in the environment (tests), the pump reads
+with one ``recvfrom_into`` per datagram, straight into the outgoing block, stamped with
+``time.time_ns()``, and never pauses.
+
 It buffers without limit in its own memory when the pipe is full, and exits when the control
 pipe closes (our side closed or died). Where permitted it lowers its nice value by 5 so it
-is woken promptly on a busy machine (it needs a few per cent of a core at 20,000 msg/s).
-Each datagram is received straight into the outgoing block behind its header. The parent's
-decode thread reads the pipe in large chunks itself, so no second thread in our interpreter
-competes for the lock. Replies are sent from the parent on its copy of
-the same socket, so ``udpin`` still answers the last sender.
+is woken promptly on a busy machine. The parent's decode thread reads the pipe in large
+chunks itself, so no second thread in our interpreter competes for the lock. Replies are
+sent from the parent on its copy of the same socket, so ``udpin`` still answers the last
+sender.
 """
 
 from __future__ import annotations
@@ -34,67 +51,208 @@ RECORD_HEADER = struct.Struct("<QIHH")
 MARKER = b"HPGFLUSH"
 
 # Runs with ``python -I -S -c``: standard library only, no hapgs import, quick to start.
+# Everything lives in functions: module-level names would cost a dict lookup per use.
 _PUMP_SOURCE = r"""
-import collections, os, select, socket, struct, sys, time
-sock_fd, out_fd, ctl_fd = (int(a) for a in sys.argv[1:4])
+import collections, errno, os, select, socket, struct, sys, time
+
+VLEN = 64       # datagrams per recvmmsg call
+SLOT = 65536    # bytes per receive slot: any UDP payload fits, nothing is ever truncated
+NAME = 16       # sizeof(struct sockaddr_in)
+CTL = 64        # control bytes per datagram: CMSG_SPACE(sizeof(struct timespec)) and slack
+HOLD_RATE = 10000     # datagrams/s above which a drained round is followed by a pause
+HOLD_S = 0.001        # s of that pause
+RATE_WINDOW_S = 0.01  # s over which the rate is counted
+
+
+def setup_mmsg(sock):
+    # Structures for recvmmsg, all allocated once; None where that is not possible (the
+    # caller then keeps recvfrom_into).
+    if os.environ.get("HAPGS_PUMP_NO_MMSG") == "1" or not sys.platform.startswith("linux"):
+        return None
+    if sock.family != socket.AF_INET:
+        return None
+    try:
+        import ctypes as c
+        recvmmsg = c.CDLL(None, use_errno=True).recvmmsg
+    except (ImportError, OSError, AttributeError):
+        return None
+
+    class IoVec(c.Structure):
+        _fields_ = [("base", c.c_void_p), ("len", c.c_size_t)]
+
+    class MsgHdr(c.Structure):
+        _fields_ = [("name", c.c_void_p), ("namelen", c.c_uint32), ("iov", c.c_void_p),
+                    ("iovlen", c.c_size_t), ("control", c.c_void_p),
+                    ("controllen", c.c_size_t), ("flags", c.c_int)]
+
+    class MMsgHdr(c.Structure):
+        _fields_ = [("hdr", MsgHdr), ("len", c.c_uint)]
+
+    msg_size = c.sizeof(MMsgHdr)
+    names_at = msg_size * VLEN
+    ctl_at = names_at + NAME * VLEN
+    iov_at = ctl_at + CTL * VLEN
+    # One buffer for every header. The kernel rewrites namelen, controllen, flags and len,
+    # so one slice assignment from a pristine copy restores them before each call; the
+    # copy's control space is zero, so a stale timestamp can never be read twice.
+    meta = bytearray(iov_at + c.sizeof(IoVec) * VLEN)
+    meta_addr = c.addressof(c.c_char.from_buffer(meta))
+    slots = bytearray(SLOT * VLEN)
+    slots_addr = c.addressof(c.c_char.from_buffer(slots))
+    msgs = (MMsgHdr * VLEN).from_buffer(meta)
+    iovs = (IoVec * VLEN).from_buffer(meta, iov_at)
+    for i in range(VLEN):
+        iovs[i].base = slots_addr + i * SLOT
+        iovs[i].len = SLOT
+        hdr = msgs[i].hdr
+        hdr.name = meta_addr + names_at + i * NAME
+        hdr.namelen = NAME
+        hdr.iov = meta_addr + iov_at + i * c.sizeof(IoVec)
+        hdr.iovlen = 1
+        hdr.control = meta_addr + ctl_at + i * CTL
+        hdr.controllen = CTL
+    pristine = bytes(meta[:iov_at])
+    so_timestampns = getattr(socket, "SO_TIMESTAMPNS", 35)  # 35 in asm-generic/socket.h
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 1)
+    except OSError:
+        pass  # no kernel stamps: the type check below sends every datagram to time_ns()
+    # cmsghdr {size_t len; int level; int type;} then struct timespec {time_t; long}: with
+    # native alignment the timespec lands at CMSG_DATA = CMSG_ALIGN(sizeof(cmsghdr)).
+    cmsg_fmt = "%dxiill" % c.sizeof(c.c_size_t)
+    cmsg_fmt += "%dx" % (CTL - struct.calcsize("@" + cmsg_fmt))
+    len_at = MMsgHdr.len.offset
+    len_fmt = "%dxI%dx" % (len_at, msg_size - len_at - 4)
+    # one unpack per call and field kind, from a Struct per possible count, built once
+    counts = range(VLEN + 1)
+    lens_of = [struct.Struct("=" + len_fmt * n).unpack_from for n in counts]
+    peers_of = [struct.Struct("!" + "2xHI8x" * n).unpack_from for n in counts]
+    cmsgs_of = [struct.Struct("@" + cmsg_fmt * n).unpack_from for n in counts]
+    slot_views = [memoryview(slots)[i * SLOT:(i + 1) * SLOT] for i in range(VLEN)]
+    return (recvmmsg, msgs, meta, pristine, names_at, ctl_at, lens_of, peers_of, cmsgs_of,
+            slot_views, c.get_errno, so_timestampns)
+
+
+def run(sock_fd, out_fd, ctl_fd):
+    sock = socket.socket(fileno=sock_fd)
+    sock.setblocking(False)
+    os.set_blocking(out_fd, False)
+    BLOCK = 262144
+    HEAD = 16
+    pack_into = struct.Struct("<QIHH").pack_into
+    # datagrams are received (fallback) or copied once (recvmmsg) into the block behind
+    # their header: no concatenation per datagram
+    block = bytearray(BLOCK + 65535 + HEAD)
+    view = memoryview(block)
+    fill = 0
+    peers = {}
+    ready = collections.deque()   # full blocks waiting for the pipe; never one huge buffer to shift
+    sent_of_head = 0
+    now = time.time_ns
+    recv_into = sock.recvfrom_into
+    use_mmsg = False
+    mmsg = setup_mmsg(sock)
+    if mmsg is not None:
+        use_mmsg = True
+        (recvmmsg, msgs, meta, pristine, names_at, ctl_at, lens_of, peers_of, cmsgs_of,
+         slot_views, get_errno, scm_timestampns) = mmsg
+        reset = len(pristine)
+        sol_socket = socket.SOL_SOCKET
+        dontwait = socket.MSG_DONTWAIT
+    select_ = select.select
+    clock = time.monotonic
+    sleep = time.sleep
+    window_start = clock()
+    window_count = 0
+    hold = False
+    while True:
+        wlist = [out_fd] if (ready or fill) else []
+        readable, writable, _ = select_([sock_fd, ctl_fd], wlist, [], 1.0)
+        if ctl_fd in readable and not os.read(ctl_fd, 1):
+            break
+        drained = False
+        if sock_fd in readable and use_mmsg:
+            for _ in range(128):
+                meta[:reset] = pristine
+                n = recvmmsg(sock_fd, msgs, VLEN, dontwait, None)
+                if n <= 0:
+                    if n < 0 and get_errno() == errno.ENOSYS:
+                        use_mmsg = False  # kernel without recvmmsg: recvfrom_into from now on
+                    drained = True
+                    break  # EAGAIN, EINTR or a socket error: this round is over
+                window_count += n
+                cm = cmsgs_of[n](meta, ctl_at)
+                pp = peers_of[n](meta, names_at)
+                for size, port, ip, level, kind, sec, nsec, slot in zip(
+                        lens_of[n](meta), pp[0::2], pp[1::2], cm[0::4], cm[1::4], cm[2::4],
+                        cm[3::4], slot_views):
+                    if kind == scm_timestampns and level == sol_socket:
+                        stamp = sec * 1000000000 + nsec
+                    else:
+                        stamp = now()
+                    pack_into(block, fill, stamp, ip, port, size)
+                    start = fill + HEAD
+                    fill = start + size
+                    block[start:fill] = slot[:size]
+                    if fill >= BLOCK:
+                        ready.append(bytes(view[:fill]))
+                        fill = 0
+                if n < VLEN:
+                    drained = True
+                    break  # the queue is drained: no second call just to hear EAGAIN
+        elif sock_fd in readable:
+            for _ in range(8192):
+                try:
+                    size, peer = recv_into(view[fill + HEAD:])
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                key = peers.get(peer)
+                if key is None:
+                    if len(peers) > 4096:
+                        peers.clear()  # a flood of spoofed senders must not grow us without bound
+                    key = peers[peer] = (int.from_bytes(socket.inet_aton(peer[0]), "big"), peer[1])
+                pack_into(block, fill, now(), key[0], key[1], size)
+                fill += HEAD + size
+                if fill >= BLOCK:
+                    ready.append(bytes(view[:fill]))
+                    fill = 0
+        if fill and not ready:
+            ready.append(bytes(view[:fill]))
+            fill = 0
+        while ready:
+            head = ready[0]
+            try:
+                written = os.write(out_fd, memoryview(head)[sent_of_head:])
+            except BlockingIOError:
+                break
+            except BrokenPipeError:
+                raise SystemExit(0)
+            sent_of_head += written
+            if sent_of_head < len(head):
+                break
+            ready.popleft()
+            sent_of_head = 0
+        if drained:
+            elapsed = clock() - window_start
+            if elapsed >= RATE_WINDOW_S:
+                hold = window_count >= HOLD_RATE * elapsed
+                window_start += elapsed
+                window_count = 0
+            if hold:
+                # At high rates each wake-up (select, a call, a pipe write, two context
+                # switches) costs far more than a datagram. Pausing after a drained round
+                # lets the next one take dozens at once; stamps are the kernel's, so they
+                # stay exact, and below HOLD_RATE nothing waits.
+                sleep(HOLD_S)
+
+
 try:
     os.setpriority(os.PRIO_PROCESS, 0, -5)  # wake promptly on a busy machine; tiny CPU use
 except OSError:
     pass
-sock = socket.socket(fileno=sock_fd)
-sock.setblocking(False)
-os.set_blocking(out_fd, False)
-BLOCK = 262144
-HEAD = 16
-pack_into = struct.Struct("<QIHH").pack_into
-# datagrams go straight into the block behind their header: no per-datagram copy or concat
-block = bytearray(BLOCK + 65535 + HEAD)
-view = memoryview(block)
-fill = 0
-peers = {}
-ready = collections.deque()   # full blocks waiting for the pipe; never one huge buffer to shift
-sent_of_head = 0
-now = time.time_ns
-recv_into = sock.recvfrom_into
-while True:
-    wlist = [out_fd] if (ready or fill) else []
-    readable, writable, _ = select.select([sock_fd, ctl_fd], wlist, [], 1.0)
-    if ctl_fd in readable and not os.read(ctl_fd, 1):
-        break
-    if sock_fd in readable:
-        for _ in range(8192):
-            try:
-                size, peer = recv_into(view[fill + HEAD:])
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                break
-            key = peers.get(peer)
-            if key is None:
-                if len(peers) > 4096:
-                    peers.clear()  # a flood of spoofed senders must not grow us without bound
-                key = peers[peer] = (int.from_bytes(socket.inet_aton(peer[0]), "big"), peer[1])
-            pack_into(block, fill, now(), key[0], key[1], size)
-            fill += HEAD + size
-            if fill >= BLOCK:
-                ready.append(bytes(view[:fill]))
-                fill = 0
-    if fill and not ready:
-        ready.append(bytes(view[:fill]))
-        fill = 0
-    while ready:
-        head = ready[0]
-        try:
-            written = os.write(out_fd, memoryview(head)[sent_of_head:])
-        except BlockingIOError:
-            break
-        except BrokenPipeError:
-            raise SystemExit(0)
-        sent_of_head += written
-        if sent_of_head < len(head):
-            break
-        ready.popleft()
-        sent_of_head = 0
+run(*(int(a) for a in sys.argv[1:4]))
 """
 
 
