@@ -252,6 +252,8 @@ try:
     os.setpriority(os.PRIO_PROCESS, 0, -5)  # wake promptly on a busy machine; tiny CPU use
 except OSError:
     pass
+import signal
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the process group: the parent closes us
 run(*(int(a) for a in sys.argv[1:4]))
 """
 
@@ -266,6 +268,13 @@ class UdpPump:
     """
 
     def __init__(self, sock: socket.socket) -> None:
+        if sys.platform.startswith("linux"):
+            try:
+                # Kernel stamps from now on, not from when the pump has started: datagrams
+                # queued while it starts would otherwise get the later time they are read at.
+                sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_TIMESTAMPNS", 35), 1)
+            except OSError:
+                pass
         out_r, out_w = os.pipe()
         ctl_r, ctl_w = os.pipe()
         try:

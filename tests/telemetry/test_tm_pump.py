@@ -158,8 +158,32 @@ def test_stamp_is_arrival_time_on_the_recvmmsg_path_only(receiver, senders, pump
         assert sock.getsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS) == 1
         assert before_ns <= stamp <= sent_ns
     else:
-        assert sock.getsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS) == 0
         assert stamp >= resumed_ns
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel receive stamps are the Linux path")
+def test_datagrams_that_arrive_while_the_pump_starts_keep_their_arrival_time(monkeypatch, senders) -> None:
+    # Kernel stamping is switched on before the pump process exists, so what queues up while
+    # it starts is not stamped with the later time it is read at (which made log times run
+    # backwards once: the first datagram after the switch-on was earlier than those before).
+    monkeypatch.delenv("HAPGS_PUMP_NO_MMSG", raising=False)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((LOOPBACK, 0))
+    pump = UdpPump(sock)
+    try:
+        sent_ns = []
+        for i in range(20):
+            senders[0].sendto(i.to_bytes(2, "big"), sock.getsockname())
+            sent_ns.append(time.time_ns())
+            time.sleep(0.005)
+        records = _collect(pump, 20)
+    finally:
+        pump.close()
+        sock.close()
+    assert [int.from_bytes(d, "big") for _, d in records] == list(range(20))
+    stamps = [stamp for stamp, _ in records]
+    assert stamps == sorted(stamps)
+    assert all(stamp <= sent for stamp, sent in zip(stamps, sent_ns))
 
 
 def test_a_burst_of_20000_small_datagrams_all_arrives_in_order(receiver, senders) -> None:
