@@ -110,11 +110,12 @@ def ingest_record(rate: float, seconds: float, workdir: Path) -> dict[str, float
     """One paced run: returns sent, received, recorded, lost, elapsed, max queue depth."""
     from telemetry.channels import ChannelMap
     from telemetry.link import open_link
-    from telemetry.recorder import McapRecorder
+    from telemetry.recorder_process import RecorderProcess
 
     link = open_link("udpin:127.0.0.1:0")
     path = workdir / f"ingest_{int(rate)}.mcap"
-    rec = McapRecorder(path, channel_map=ChannelMap.protocol_default())
+    rec = RecorderProcess(path, channel_map=ChannelMap.protocol_default())
+    rec.flush(timeout_s=60)  # the writer process has started (as it has long before a flight begins)
     rec.attach(link)
     sender = _spawn_sender(link.local_address[1], rate, seconds)
     max_queue = 0

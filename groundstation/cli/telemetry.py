@@ -85,7 +85,7 @@ def _rerun_sink(args: argparse.Namespace) -> Any:
 def _record(args: argparse.Namespace) -> int:
     from telemetry.channels import ChannelMap, load_channel_map
     from telemetry.link import open_link
-    from telemetry.recorder import McapRecorder
+    from telemetry.recorder_process import RecorderProcess
     from telemetry.stream import EngineeringStream
 
     channel_map = ChannelMap.from_json(args.channel_map.read_bytes()) if args.channel_map else ChannelMap.protocol_default()
@@ -93,7 +93,7 @@ def _record(args: argparse.Namespace) -> int:
     link = _open(open_link, args.mavlink, heartbeat=args.heartbeat)
     metadata = {"flight": {"flight_id": args.flight_id, "aircraft": args.aircraft, "operator": args.operator,
                            "connection": args.mavlink, "started_utc_ns": str(time.time_ns())}}
-    recorder = McapRecorder(args.out, channel_map=channel_map, metadata=metadata)
+    recorder = RecorderProcess(args.out, channel_map=channel_map, metadata=metadata)
     recorder.attach(link)
     view = _rerun_sink(args)
     stream = EngineeringStream(link, channel_map)

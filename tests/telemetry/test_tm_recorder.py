@@ -86,10 +86,12 @@ def test_recording_has_raw_typed_engineering_events_metadata_and_index(tmp_path)
 
 
 def test_sigkilled_recorder_loses_at_most_the_last_second_and_recovers(tmp_path):
+    # SIGKILL to hapgs record and its writer process at once (a power cut of the whole tool);
+    # the writer alone surviving is tested in test_tm_recorder_process.py
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "groundstation.cli", "record", "--mavlink", "udpin:127.0.0.1:0", "--out", str(path), "--no-download"],
-        cwd=ROOT, stdout=subprocess.PIPE, text=True, env=dict(os.environ, MAVLINK20="1"),
+        cwd=ROOT, stdout=subprocess.PIPE, text=True, env=dict(os.environ, MAVLINK20="1"), start_new_session=True,
     )
     try:
         line = proc.stdout.readline()
@@ -104,7 +106,7 @@ def test_sigkilled_recorder_loses_at_most_the_last_second_and_recovers(tmp_path)
             i += 1
             time.sleep(0.002)
         kill_ns = time.time_ns()
-        proc.send_signal(signal.SIGKILL)
+        os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
         vehicle.close()
     finally:

@@ -1,0 +1,502 @@
+"""The flight recorder in its own process: :class:`RecorderProcess`.
+
+Why a process: decoding every frame for the envelope watch and encoding every frame into
+MCAP (typed protobuf, engineering arrays, raw bytes, zstd) do not fit into one interpreter
+lock at tens of thousands of frames per second. The link decodes once for its subscribers;
+the recorder's subscriber only appends the raw frame, its receive time and its vehicle time
+to a buffer (well under a microsecond), and a writer thread streams that buffer through a
+pipe to a child process. The child decodes the frames again with its own pymavlink codec
+and writes the file with the in-process :class:`~telemetry.recorder.McapRecorder`, so both
+modes produce the same recording.
+
+Pipe records, parent → child: ``u8 kind | u32 length | i64 a | i64 b`` and ``length`` bytes:
+
+======  ===========================  ==============================================
+kind    a, b                         body
+======  ===========================  ==============================================
+1 RX    receive ns, vehicle ns       the frame as received (vehicle ns = −2⁶³: none)
+2 TX    send ns, 0                   the frame as sent
+3 CALL  0, 0                         pickled ``(method, args, kwargs)`` of McapRecorder
+4 FLUSH token, 0                     (none)
+5 CLOSE 0, 0                         (none)
+======  ===========================  ==============================================
+
+Child → parent: ``u32 length`` and a pickled status dict (counters, items read, the last
+flush token done, the error text, whether the file is finished), after every flush, at
+least every 0.25 s while data flows, and when the file is finished.
+
+What survives what:
+
+- The parent dies (SIGKILL included): the child reads everything still in the pipe, then
+  finishes the file properly (summary, index): nothing is lost but the last ~10 ms the
+  parent had not handed over yet.
+- The child dies: the file holds everything flushed before (at most ``flush_interval_s``
+  lost), :func:`telemetry.recover.recover_mcap` repairs it, :attr:`RecorderProcess.error`
+  says what happened, and later messages are counted in ``dropped``.
+- Ctrl-C reaches the whole process group: the child ignores SIGINT and waits for the
+  parent's orderly close. SIGTERM makes the child finish the file and exit.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import select
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from telemetry.channels import ChannelMap
+from telemetry.link_api import ReceivedMessage, Unsubscribe
+from telemetry.recorder import RecorderStats
+from telemetry.recording_errors import RecorderDiskError
+from telemetry.schemas import LOG_LEVELS
+
+__all__ = ["RecorderProcess"]
+
+_HEAD = struct.Struct("<BIqq")
+_STATUS_HEAD = struct.Struct("<I")
+_RX, _TX, _CALL, _FLUSH, _CLOSE = 1, 2, 3, 4, 5
+_NO_TIME = -(1 << 63)
+_HANDOVER_S = 0.01  # how often the parent's buffer goes to the pipe
+_STATUS_EVERY_S = 0.25
+_PIPE_BYTES = 1 << 20
+_DRAIN_EVERY = 256  # messages decoded in the child before they are written
+
+
+class RecorderProcess:
+    """Record a MAVLink link (and ground-station events) into one MCAP file, in a child process.
+
+    The same public interface as :class:`telemetry.recorder.McapRecorder`; every method
+    returns at once (the child does the work) except :meth:`flush` and :meth:`close`.
+
+    Parameters
+    ----------
+    output : str or Path
+        The ``.mcap`` file to create. It is opened here, so a bad path raises ``OSError``
+        at once.
+    channel_map : ChannelMap, optional
+        Decodes ``DEBUG_FLOAT_ARRAY`` into ``/eng/<ARRAY>`` channels; settable later.
+    metadata : mapping, optional
+        ``{"flight": {"flight_id": ..., ...}}`` written as metadata records.
+    chunk_size : int
+        Close a chunk after this many bytes, B.
+    flush_interval_s : float
+        The child closes the open chunk and flushes at least this often, s.
+    """
+
+    def __init__(
+        self,
+        output: str | Path,
+        *,
+        channel_map: ChannelMap | None = None,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        chunk_size: int = 256 * 1024,
+        flush_interval_s: float = 0.5,
+    ) -> None:
+        self.path = Path(output)
+        file = open(self.path, "wb")  # noqa: SIM115 - handed to the child, closed here right after
+        to_child_r, to_child_w = os.pipe()
+        status_r, status_w = os.pipe()
+        _grow_pipe(to_child_w)
+        fds = (to_child_r, status_w, file.fileno())
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "telemetry.recorder_process", *map(str, fds)],
+                pass_fds=fds, stdin=subprocess.DEVNULL, close_fds=True, env=_child_env(),
+            )
+        except BaseException:
+            for fd in (to_child_r, to_child_w, status_r, status_w):
+                os.close(fd)
+            file.close()
+            raise
+        os.close(to_child_r)
+        os.close(status_w)
+        file.close()
+        self._out = to_child_w
+        self._status_in = status_r
+        self._lock = threading.Lock()
+        self._buffer = bytearray()
+        self._forwarded = 0  # items handed to the child (messages and calls)
+        self._dropped = 0  # items refused after the child failed
+        self._stopped = False  # no more items accepted
+        self._dead: str | None = None
+        self._status: dict[str, Any] = {"counts": {}, "items": 0, "token": 0, "error": None, "finished": False}
+        self._tokens = 0
+        self._waiting: dict[int, threading.Event] = {}
+        self._wake = threading.Event()
+        self._unsubscribes: list[Unsubscribe] = []
+        self._closed = False
+        config = {"channel_map": channel_map, "metadata": {k: dict(v) for k, v in (metadata or {}).items()},
+                  "chunk_size": chunk_size, "flush_interval_s": flush_interval_s, "name": str(self.path)}
+        self._call("__init__", config)
+        self._handover = threading.Thread(target=self._handover_loop, name="recorder-handover", daemon=True)
+        self._listener = threading.Thread(target=self._status_loop, name="recorder-status", daemon=True)
+        self._handover.start()
+        self._listener.start()
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def pid(self) -> int:
+        """Process id of the writing child."""
+        return self._proc.pid
+
+    @property
+    def error(self) -> RecorderDiskError | None:
+        """Why recording stopped (a disk error in the child, or the child died), else ``None``."""
+        text = self._status.get("error") or self._dead
+        return None if text is None else RecorderDiskError(text)
+
+    def attach(self, link: Any) -> Unsubscribe:
+        """Record everything ``link`` receives (and sends, if it offers ``subscribe_sent``)."""
+        unsubs = [link.subscribe(self.record)]
+        if hasattr(link, "subscribe_sent"):
+            unsubs.append(link.subscribe_sent(self.record_sent))
+        self._unsubscribes.extend(unsubs)
+
+        def detach() -> None:
+            for unsub in unsubs:
+                unsub()
+
+        return detach
+
+    def record(self, received: ReceivedMessage) -> None:
+        """Queue one received message (thread-safe, returns at once)."""
+        raw = received.raw
+        vehicle_ns = received.vehicle_time_ns
+        head = _HEAD.pack(_RX, len(raw), received.recv_time_ns, _NO_TIME if vehicle_ns is None else vehicle_ns)
+        with self._lock:
+            if self._stopped:
+                self._dropped += 1
+                return
+            buffer = self._buffer
+            buffer += head
+            buffer += raw
+            self._forwarded += 1
+
+    def record_sent(self, received: ReceivedMessage) -> None:
+        """Queue one frame the ground station sent."""
+        raw = received.raw
+        head = _HEAD.pack(_TX, len(raw), received.recv_time_ns, 0)
+        with self._lock:
+            if self._stopped:
+                self._dropped += 1
+                return
+            self._buffer += head
+            self._buffer += raw
+            self._forwarded += 1
+
+    def log_event(self, level: str, name: str, message: str = "", *, time_ns: int | None = None, **fields: Any) -> None:
+        """Record a ground-station event on ``/events`` (see :meth:`McapRecorder.log_event`)."""
+        if level not in LOG_LEVELS:
+            raise ValueError(f"event level {level!r} is not one of {sorted(LOG_LEVELS)}")
+        self._call("log_event", level, name, message, time_ns=time.time_ns() if time_ns is None else time_ns, **fields)
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Write a metadata record ``name`` (values are stringified)."""
+        self._call("add_metadata", name, {str(k): str(v) for k, v in data.items()})
+
+    def add_attachment(self, name: str, data: bytes, *, media_type: str = "application/octet-stream", time_ns: int | None = None) -> None:
+        """Attach a file (catalogue snapshot, uploaded table...) to the recording."""
+        self._call("add_attachment", name, bytes(data), media_type=media_type, time_ns=time.time_ns() if time_ns is None else time_ns)
+
+    def set_channel_map(self, channel_map: ChannelMap) -> None:
+        """Use ``channel_map`` for ``DEBUG_FLOAT_ARRAY`` from now on (and attach it)."""
+        self._call("set_channel_map", channel_map)
+
+    def flush(self, *, timeout_s: float = 10.0) -> None:
+        """Block until everything handed in so far is written and the file flushed.
+
+        Returns at once when the child has failed (see :attr:`error`).
+        """
+        event = threading.Event()
+        with self._lock:
+            if self._stopped:
+                return
+            self._tokens += 1
+            token = self._tokens
+            self._waiting[token] = event
+            self._buffer += _HEAD.pack(_FLUSH, 0, token, 0)
+        self._wake.set()
+        if not event.wait(timeout_s):
+            raise TimeoutError(f"recorder did not flush within {timeout_s:g} s")
+
+    def stats(self) -> RecorderStats:
+        """Counters as last reported by the child, plus what the parent refused or still holds."""
+        status = self._status
+        c = status["counts"]
+        queued = max(0, self._forwarded - status["items"])
+        return RecorderStats(c.get("raw", 0), c.get("typed", 0), c.get("eng", 0), c.get("events", 0),
+                             c.get("dropped", 0) + self._dropped, c.get("flushes", 0), queued,
+                             None if self.error is None else str(self.error))
+
+    def close(self, *, timeout_s: float = 600.0) -> Path:
+        """Detach, let the child write everything handed in and finish the file; wait for it."""
+        if self._closed:
+            return self.path
+        self._closed = True
+        for unsub in self._unsubscribes:
+            unsub()
+        with self._lock:
+            if not self._stopped:
+                self._buffer += _HEAD.pack(_CLOSE, 0, 0, 0)
+                self._stopped = True
+        self._wake.set()
+        self._handover.join()
+        try:
+            self._proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._listener.join(timeout=5.0)
+        os.close(self._status_in)
+        return self.path
+
+    def __enter__(self) -> "RecorderProcess":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ parent threads
+    def _call(self, method: str, *args: Any, **kwargs: Any) -> None:
+        body = pickle.dumps((method, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+        with self._lock:
+            if self._stopped:
+                self._dropped += 1
+                return
+            self._buffer += _HEAD.pack(_CALL, len(body), 0, 0)
+            self._buffer += body
+            self._forwarded += 1
+
+    def _handover_loop(self) -> None:
+        view_out = self._out
+        while True:
+            self._wake.wait(_HANDOVER_S)
+            self._wake.clear()
+            with self._lock:
+                data, self._buffer = self._buffer, bytearray()
+                last = self._stopped
+            try:
+                _write_all(view_out, data)
+            except OSError as exc:  # the child is gone: stop accepting, count what follows
+                self._fail(f"recorder process for {self.path} stopped taking data ({exc})")
+                break
+            if last:
+                break
+        os.close(view_out)
+
+    def _status_loop(self) -> None:
+        reader = _FrameReader(self._status_in)
+        try:
+            while True:
+                body = reader.read_status()
+                if body is None:
+                    break
+                status = pickle.loads(body)
+                self._status = status
+                self._release(status["token"])
+        finally:
+            if not self._status.get("finished"):
+                code = self._proc.wait()
+                self._fail(f"recorder process for {self.path} ended unexpectedly (exit code {code}); "
+                           f"what it flushed stays readable (hapgs mcap recover)")
+            self._release(None)
+
+    def _release(self, token: int | None) -> None:
+        with self._lock:
+            done = [t for t in self._waiting if token is None or t <= token]
+            events = [self._waiting.pop(t) for t in done]
+        for event in events:
+            event.set()
+
+    def _fail(self, reason: str) -> None:
+        with self._lock:
+            if self._dead is None:
+                self._dead = reason
+            self._stopped = True
+            self._dropped += max(0, self._forwarded - self._status["items"])
+            self._forwarded = self._status["items"]
+            self._buffer = bytearray()
+
+
+# ---------------------------------------------------------------------- helpers
+def _write_all(fd: int, data: bytes | bytearray) -> None:
+    view = memoryview(data)
+    while view:
+        written = os.write(fd, view)
+        view = view[written:]
+
+
+def _grow_pipe(fd: int) -> None:
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, 1031, _PIPE_BYTES)  # F_SETPIPE_SZ: fewer, larger transfers
+    except (ImportError, OSError):
+        pass
+
+
+def _child_env() -> dict[str, str]:
+    root = str(Path(__file__).resolve().parents[1])
+    path = os.environ.get("PYTHONPATH", "")
+    return dict(os.environ, MAVLINK20="1", PYTHONPATH=root + (os.pathsep + path if path else ""))
+
+
+class _FrameReader:
+    """Whole records from a pipe, read in large chunks."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._data = b""
+        self._pos = 0
+
+    def _fill(self) -> bool:
+        chunk = os.read(self._fd, 4 << 20)
+        if not chunk:
+            return False
+        self._data = self._data[self._pos:] + chunk if self._pos < len(self._data) else chunk
+        self._pos = 0
+        return True
+
+    def read_status(self) -> bytes | None:
+        """One length-prefixed status body, or ``None`` at end of stream."""
+        while len(self._data) - self._pos < _STATUS_HEAD.size:
+            if not self._fill():
+                return None
+        (length,) = _STATUS_HEAD.unpack_from(self._data, self._pos)
+        while len(self._data) - self._pos < _STATUS_HEAD.size + length:
+            if not self._fill():
+                return None
+        start = self._pos + _STATUS_HEAD.size
+        self._pos = start + length
+        return self._data[start:self._pos]
+
+    def read_records(self) -> list[tuple[int, int, int, bytes]] | None:
+        """Every whole ``(kind, a, b, body)`` available after one read, or ``None`` at the end."""
+        if not self._fill():
+            return None
+        data, pos, end = self._data, self._pos, len(self._data)
+        out = []
+        unpack, size = _HEAD.unpack_from, _HEAD.size
+        while end - pos >= size:
+            kind, length, a, b = unpack(data, pos)
+            stop = pos + size + length
+            if stop > end:
+                break
+            out.append((kind, a, b, data[pos + size:stop]))
+            pos = stop
+        self._pos = pos
+        return out
+
+
+# ---------------------------------------------------------------------- the child
+def _child_main(in_fd: int, status_fd: int, file_fd: int) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which closes us in order
+
+    def terminate(_signum: int, _frame: Any) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, terminate)
+    from telemetry.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink, new_codec
+    from telemetry.recorder import McapRecorder
+
+    decode = _frame_decoder(new_codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID))
+    reader = _FrameReader(in_fd)
+    stream = io.BufferedWriter(io.FileIO(file_fd, "wb"))
+    recorder: McapRecorder | None = None
+    items = 0
+    token = 0
+    undecodable = 0
+    last_status = 0.0
+
+    def report(finished: bool = False) -> None:
+        counts: dict[str, Any] = {}
+        error = None
+        if recorder is not None:
+            s = recorder.stats()
+            counts = {"raw": s.raw_frames, "typed": s.typed_messages, "eng": s.engineering_messages,
+                      "events": s.events, "dropped": s.dropped + undecodable, "flushes": s.flushes}
+            error = s.error
+        body = pickle.dumps({"counts": counts, "items": items, "token": token, "error": error, "finished": finished})
+        try:
+            _write_all(status_fd, _STATUS_HEAD.pack(len(body)) + body)
+        except OSError:
+            pass  # the parent is gone; the file still gets finished
+
+    wait_s = _STATUS_EVERY_S
+    try:
+        while True:
+            if not select.select([in_fd], [], [], wait_s)[0]:
+                wait_s = recorder.drain() + 0.001 if recorder is not None else _STATUS_EVERY_S
+                continue
+            records = reader.read_records()
+            if records is None:
+                break  # the parent closed the pipe or died: finish what we have
+            closing = False
+            for kind, a, b, body in records:
+                if kind == _RX:
+                    items += 1
+                    try:
+                        msg = decode(body)
+                    except mavlink.MAVError:
+                        undecodable += 1  # the link decoded it with the same pymavlink: not expected
+                        continue
+                    recorder.record(ReceivedMessage(msg, a, body, None if b == _NO_TIME else b))  # type: ignore[union-attr]
+                    if items % _DRAIN_EVERY == 0:  # few live messages: cheap garbage collections
+                        recorder.drain()  # type: ignore[union-attr]
+                elif kind == _TX:
+                    items += 1
+                    recorder.record_sent(ReceivedMessage(None, a, body))  # type: ignore[union-attr]
+                elif kind == _CALL:
+                    items += 1
+                    method, args, kwargs = pickle.loads(body)
+                    if method == "__init__":
+                        config = args[0]
+                        recorder = McapRecorder(stream, channel_map=config["channel_map"], metadata=config["metadata"],
+                                                chunk_size=config["chunk_size"], flush_interval_s=config["flush_interval_s"],
+                                                name=config["name"], threaded=False)
+                    else:
+                        getattr(recorder, method)(*args, **kwargs)
+                elif kind == _FLUSH:
+                    if recorder is not None:
+                        recorder.flush(timeout_s=3600)
+                    token = a
+                    report()
+                    last_status = time.monotonic()
+                elif kind == _CLOSE:
+                    closing = True
+                    break
+            if recorder is not None:
+                wait_s = recorder.drain() + 0.001
+            if closing:
+                break
+            if time.monotonic() - last_status >= _STATUS_EVERY_S:
+                report()
+                last_status = time.monotonic()
+    finally:
+        if recorder is not None:
+            recorder.close()
+        else:
+            stream.close()
+        report(finished=True)
+        os.close(status_fd)
+    return 0
+
+
+def _frame_decoder(codec: Any) -> Any:
+    """``decode(frame_bytes) -> message`` for whole frames, pymavlink's own message objects."""
+    from telemetry.fast_decode import FrameDecoder
+
+    return FrameDecoder(codec).decode
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(*(int(a) for a in sys.argv[1:4])))
