@@ -4,9 +4,10 @@
 Measured in one run on this machine, medians of ``--runs`` repetitions:
 
 1. baseline: bare pymavlink ``parse_buffer`` rate on the protocol's message mix;
-2. full ingest + record path (UDP loopback → reader thread → decode → MCAP with typed,
-   engineering and raw channels): the highest paced send rate with zero loss, as a ratio
-   to the baseline (goal ≥ 0.5);
+2. full ingest + record path (UDP loopback → pump process → decode thread → recorder
+   process, which decodes again → MCAP with typed, engineering and raw channels): the highest
+   paced send rate with zero loss, as a ratio to the baseline (goal ≥ 0.5), and the
+   throughput it delivered;
 3. zero loss at 20,000 msg/s for 60 s (``--quick``: 10 s);
 4. Rerun logging throughput (samples/s through ``send_columns`` batches into an .rrd);
 5. export of a one-hour synthetic flight (``--quick``: 10 minutes), as a ratio to reading

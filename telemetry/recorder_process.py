@@ -33,6 +33,8 @@ What survives what:
 - The child dies: the file holds everything flushed before (at most ``flush_interval_s``
   lost), :func:`telemetry.recover.recover_mcap` repairs it, :attr:`RecorderProcess.error`
   says what happened, and later messages are counted in ``dropped``.
+- While the child writes, it holds an exclusive ``flock`` on the file;
+  :func:`wait_until_unlocked` waits for it (a restarted service uses it before repairing).
 - Ctrl-C reaches the whole process group: the child ignores SIGINT and waits for the
   parent's orderly close. SIGTERM makes the child finish the file and exit.
 """
@@ -59,7 +61,7 @@ from telemetry.recorder import RecorderStats
 from telemetry.recording_errors import RecorderDiskError
 from telemetry.schemas import LOG_LEVELS
 
-__all__ = ["RecorderProcess"]
+__all__ = ["RecorderProcess", "wait_until_unlocked"]
 
 _HEAD = struct.Struct("<BIqq")
 _STATUS_HEAD = struct.Struct("<I")
@@ -103,6 +105,7 @@ class RecorderProcess:
     ) -> None:
         self.path = Path(output)
         file = open(self.path, "wb")  # noqa: SIM115 - handed to the child, closed here right after
+        _lock_while_writing(file.fileno())
         to_child_r, to_child_w = os.pipe()
         status_r, status_w = os.pipe()
         _grow_pipe(to_child_w)
@@ -333,6 +336,44 @@ def _write_all(fd: int, data: bytes | bytearray) -> None:
     while view:
         written = os.write(fd, view)
         view = view[written:]
+
+
+def _lock_while_writing(fd: int) -> None:
+    # An exclusive flock on the open file, inherited by the child: it lasts until the child has
+    # finished the file, even after we are gone, so a restarted service does not "repair" a
+    # recording that is still being finished (see wait_until_unlocked).
+    try:
+        import fcntl
+
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except (ImportError, OSError):
+        pass
+
+
+def wait_until_unlocked(path: str | Path, *, timeout_s: float = 30.0) -> bool:
+    """Wait until no recorder process holds ``path`` (its writer has finished it).
+
+    Returns ``False`` if it is still held after ``timeout_s`` seconds, ``True`` otherwise
+    (also where file locks do not exist).
+    """
+    try:
+        import fcntl
+    except ImportError:
+        return True
+    deadline = time.monotonic() + timeout_s
+    with open(path, "rb") as f:
+        while True:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.05)
+                continue
+            except OSError:
+                return True
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+            return True
 
 
 def _grow_pipe(fd: int) -> None:

@@ -203,7 +203,7 @@ def _serve(data, port: int, log_path):
     log = open(log_path, "ab")
     proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "serve", "--data", str(data),
                              "--port", str(port)], cwd=REPO, env={**os.environ, "MAVLINK20": "1"},
-                            stdout=log, stderr=subprocess.STDOUT)
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     log.close()
     deadline = time.monotonic() + 40
     while True:
@@ -217,8 +217,13 @@ def _serve(data, port: int, log_path):
         time.sleep(0.2)
 
 
-def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(tmp_path) -> None:
-    """SIGKILL the real `hapgs serve` while a manoeuvre runs, start it again on the same data."""
+@pytest.mark.parametrize("killed", ["service and recorder", "service only"])
+def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(tmp_path, killed) -> None:
+    """SIGKILL the real `hapgs serve` while a manoeuvre runs, start it again on the same data.
+
+    Killing the whole process group (a power cut of the tool) leaves a truncated segment that
+    the restart repairs; killing the service alone leaves its recorder process, which finishes
+    the segment itself, so there is nothing to repair."""
     data = tmp_path / "data"
     token = subprocess.run([sys.executable, "-m", "groundstation.cli", "token", "create", "--role", "director",
                             "--name", "dana", "--data", str(data)], cwd=REPO, capture_output=True, text=True,
@@ -238,7 +243,10 @@ def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(t
             time.sleep(1.0)  # mid-manoeuvre (10 s long)
             before = c.get("/audit", params={"limit": 1000}).json()
     finally:
-        proc.send_signal(signal.SIGKILL)
+        if killed == "service only":
+            proc.send_signal(signal.SIGKILL)
+        else:
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     proc = _serve(data, port, tmp_path / "serve.log")
     try:
@@ -249,8 +257,11 @@ def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(t
             assert {e["id"] for e in before} <= {e["id"] for e in after}  # nothing lost
             start = next(e for e in after if e["action"] == "service.start")
             assert start["detail"]["recovered_runs"] == [run_id]
-            assert start["detail"]["repaired_recordings"][0]["file"] == "flight-1.mcap"
-            assert start["detail"]["repaired_recordings"][0]["repaired"] is True
+            if killed == "service only":
+                assert start["detail"]["repaired_recordings"] == []
+            else:
+                assert start["detail"]["repaired_recordings"][0]["file"] == "flight-1.mcap"
+                assert start["detail"]["repaired_recordings"][0]["repaired"] is True
             deadline = time.monotonic() + 5
             while time.monotonic() < deadline:  # the restarted service aborts whatever the vehicle does
                 sent = [e for e in c.get("/audit", params={"action": "vehicle.command_sent"}).json()

@@ -235,3 +235,16 @@ def test_a_full_disk_in_the_writer_process_is_reported_and_what_was_flushed_stay
     stamps = [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"]
     assert len(stamps) > 500 and stamps == list(range(len(stamps)))
     assert report.messages >= 2 * len(stamps)
+
+
+def test_the_file_stays_locked_until_the_writer_has_finished_it(tmp_path):
+    from telemetry.recorder_process import wait_until_unlocked
+
+    path = tmp_path / "locked.mcap"
+    rec = RecorderProcess(path)
+    _feed(rec, 0, 10)
+    rec.flush(timeout_s=30)
+    assert wait_until_unlocked(path, timeout_s=0.2) is False  # a restarted service must not repair it now
+    rec.close()
+    assert wait_until_unlocked(path, timeout_s=0.2) is True
+    assert _read(path)[0] is not None

@@ -93,10 +93,18 @@ class FlightService:
 
     @staticmethod
     def _repair(path: Path) -> dict[str, Any] | None:
-        """Rewrite a truncated MCAP (no summary) into a complete one in place; ``None`` if intact."""
+        """Rewrite a truncated MCAP (no summary) into a complete one in place; ``None`` if intact.
+
+        A writer process that outlived the killed service finishes its file itself; this
+        waits for it first (its file lock) and then finds the file intact.
+        """
         if not path.exists():
             return None
+        from telemetry.recorder_process import wait_until_unlocked
         from telemetry.recover import recover_mcap
+
+        if not wait_until_unlocked(path, timeout_s=30.0):  # the old writer is still finishing it
+            return {"file": path.name, "repaired": False, "error": "still being written by another recorder process"}
 
         tmp = path.with_suffix(".recovering.mcap")
         try:
