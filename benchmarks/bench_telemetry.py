@@ -6,8 +6,9 @@ Measured in one run on this machine, medians of ``--runs`` repetitions:
 1. baseline: bare pymavlink ``parse_buffer`` rate on the protocol's message mix;
 2. full ingest + record path (UDP loopback → pump process → decode thread → recorder
    process, which decodes again → MCAP with typed, engineering and raw channels): the highest
-   paced send rate with zero loss, as a ratio to the baseline (goal ≥ 0.5), and the
-   throughput it delivered;
+   paced send rate with zero loss that is also delivered at ≥ 95 % of the offered rate, as
+   a ratio to the baseline (goal ≥ 0.5; the higher of the baselines measured before and
+   after), and the throughput it delivered;
 3. zero loss at 20,000 msg/s for 60 s (``--quick``: 10 s);
 4. Rerun logging throughput (samples/s through ``send_columns`` batches into an .rrd);
 5. export of a one-hour synthetic flight (``--quick``: 10 minutes), as a ratio to reading
@@ -97,6 +98,9 @@ def _spawn_sender(port: int, rate: float, seconds: float) -> subprocess.Popen[st
 def bench_baseline(runs: int) -> float:
     frames = mixed_frames(30_000)
     rates = []
+    warm = new_codec(255, 190)
+    for frame in frames:  # one untimed pass: the first one runs on a cold CPU and caches
+        warm.parse_buffer(frame)
     for _ in range(runs):
         codec = new_codec(255, 190)
         t0 = time.perf_counter()
@@ -142,29 +146,30 @@ def ingest_record(rate: float, seconds: float, workdir: Path) -> dict[str, float
 def bench_sustained(baseline: float, runs: int, workdir: Path, seconds: float) -> tuple[float, list[dict[str, float]]]:
     """Highest zero-loss paced rate in steps of 5 % of the baseline, median over runs.
 
-    A rate passes when nothing is lost and the backlog left when the sender stops drains in
-    under a second (so the path really keeps up, not just buffers). Starts at 50 % and walks
-    up while passing, down while failing.
+    A rate passes when nothing is lost and the path really keeps up, not just buffers: the
+    delivered throughput (frames sent / (send time + time to drain what was left)) is at
+    least 95 % of the offered rate. Starts at 50 % and walks up while passing (up to 150 %),
+    down while failing.
     """
     best_rates, trials = [], []
     for _ in range(runs):
-        fraction, best, direction = 0.5, 0.0, 0
-        while 0.05 <= fraction <= 1.0:
-            rate = round(baseline * fraction, -2)
+        step, best, direction = 10, 0.0, 0  # in units of 5 % of the baseline
+        while 1 <= step <= 30:
+            rate = round(baseline * step / 20, -2)
             result = ingest_record(rate, seconds, workdir)
             trials.append(result)
-            ok = result["lost"] == 0 and result["backlog_s"] < 1.0
+            ok = result["lost"] == 0 and result["throughput"] >= 0.95 * rate
             if ok:
                 best = max(best, rate)
                 if direction < 0:
                     break
                 direction = 1
-                fraction += 0.05
+                step += 1
             else:
                 if direction > 0:
                     break
                 direction = -1
-                fraction -= 0.05
+                step -= 1
         best_rates.append(best)
     return statistics.median(best_rates), trials
 
@@ -234,11 +239,14 @@ def main() -> int:
         baseline = bench_baseline(runs)
         print(f"1. baseline pymavlink parse_buffer: {baseline:,.0f} msg/s", flush=True)
         sustained, trials = bench_sustained(baseline, runs, workdir, seconds=3.0 if args.quick else 5.0)
-        after = bench_baseline(runs)  # the machine is shared: measure again and use both
-        baseline_both = statistics.median([baseline, after])
-        print(f"   baseline again after the ingest runs: {after:,.0f} msg/s (mean of both {baseline_both:,.0f})")
+        after = bench_baseline(runs)  # the machine is shared: measure again, compare with the higher
+        reference = max(baseline, after)
+        print(f"   baseline again after the ingest runs: {after:,.0f} msg/s (the ratios use the higher, {reference:,.0f})")
+        at_best = [t["throughput"] for t in trials if t["rate"] == sustained]
+        delivered = statistics.median(at_best) if at_best else 0.0
         print(f"2. ingest+record sustained zero-loss rate (median of {runs} searches): {sustained:,.0f} msg/s"
-              f" = {sustained / baseline_both:.2f} x baseline (goal >= 0.5)")
+              f" = {sustained / reference:.2f} x baseline (goal >= 0.5); delivered at that rate {delivered:,.0f} msg/s"
+              f" = {delivered / reference:.2f} x")
         for t in trials:
             print(f"     tried {t['rate']:>8,.0f} msg/s: lost {t['lost']:.0f}, backlog {t['backlog_s']:.2f} s, "
                   f"throughput {t['throughput']:,.0f} msg/s, max queue {t['max_queue']:.0f}")
