@@ -272,6 +272,36 @@ class McapRecorder:
             marker.set()
         return stop
 
+    def write_received(self, batch: list[Any]) -> None:
+        """Synchronous mode (``threaded=False``): write received messages now, in this thread.
+
+        Items need ``msg``, ``recv_time_ns``, ``raw`` and ``vehicle_time_ns`` like a
+        :class:`ReceivedMessage`. Anything queued before is written first (order kept); a
+        flush falls due as in :meth:`drain`.
+        """
+        if self._thread is not None:
+            raise RuntimeError("write_received() is for a recorder made with threaded=False")
+        if not self._queue.empty():
+            self.drain()
+        if self.error is not None:
+            self._counts["dropped"] += len(batch)
+            return
+        write = self._write_received
+        for position, item in enumerate(batch):
+            try:
+                write(item)
+            except OSError as exc:
+                self._fail(exc)
+                self._counts["dropped"] += len(batch) - position
+                return
+            except Exception:  # noqa: BLE001 - one bad message must not stop the recording
+                self._counts["dropped"] += 1
+                _log.exception("could not record %r", item)
+        if time.monotonic_ns() - self._last_flush >= self._flush_interval_ns:
+            self._guarded(self._writer.flush)
+            self._counts["flushes"] += 1
+            self._last_flush = time.monotonic_ns()
+
     def drain(self) -> float:
         """Synchronous mode (``threaded=False``): write everything queued, flush when due.
 

@@ -9,21 +9,8 @@ pipe to a child process. The child decodes the frames again with its own pymavli
 and writes the file with the in-process :class:`~telemetry.recorder.McapRecorder`, so both
 modes produce the same recording.
 
-Pipe records, parent → child: ``u8 kind | u32 length | i64 a | i64 b`` and ``length`` bytes:
-
-======  ===========================  ==============================================
-kind    a, b                         body
-======  ===========================  ==============================================
-1 RX    receive ns, vehicle ns       the frame as received (vehicle ns = −2⁶³: none)
-2 TX    send ns, 0                   the frame as sent
-3 CALL  0, 0                         pickled ``(method, args, kwargs)`` of McapRecorder
-4 FLUSH token, 0                     (none)
-5 CLOSE 0, 0                         (none)
-======  ===========================  ==============================================
-
-Child → parent: ``u32 length`` and a pickled status dict (counters, items read, the last
-flush token done, the error text, whether the file is finished), after every flush, at
-least every 0.25 s while data flows, and when the file is finished.
+The pipe protocol is in :mod:`telemetry.recorder_wire`, the child in
+:mod:`telemetry.recorder_child`.
 
 What survives what:
 
@@ -41,12 +28,8 @@ What survives what:
 
 from __future__ import annotations
 
-import io
 import os
 import pickle
-import select
-import signal
-import struct
 import subprocess
 import sys
 import threading
@@ -59,18 +42,13 @@ from telemetry.channels import ChannelMap
 from telemetry.link_api import ReceivedMessage, Unsubscribe
 from telemetry.recorder import RecorderStats
 from telemetry.recording_errors import RecorderDiskError
+from telemetry.recorder_wire import CALL, CLOSE, FLUSH, HEAD, NO_TIME, RX, TX, FrameReader, write_all
 from telemetry.schemas import LOG_LEVELS
 
 __all__ = ["RecorderProcess", "wait_until_unlocked"]
 
-_HEAD = struct.Struct("<BIqq")
-_STATUS_HEAD = struct.Struct("<I")
-_RX, _TX, _CALL, _FLUSH, _CLOSE = 1, 2, 3, 4, 5
-_NO_TIME = -(1 << 63)
 _HANDOVER_S = 0.01  # how often the parent's buffer goes to the pipe
-_STATUS_EVERY_S = 0.25
 _PIPE_BYTES = 1 << 20
-_DRAIN_EVERY = 256  # messages decoded in the child before they are written
 
 
 class RecorderProcess:
@@ -112,7 +90,7 @@ class RecorderProcess:
         fds = (to_child_r, status_w, file.fileno())
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "telemetry.recorder_process", *map(str, fds)],
+                [sys.executable, "-m", "telemetry.recorder_child", *map(str, fds)],
                 pass_fds=fds, stdin=subprocess.DEVNULL, close_fds=True, env=_child_env(),
             )
         except BaseException:
@@ -174,7 +152,7 @@ class RecorderProcess:
         """Queue one received message (thread-safe, returns at once)."""
         raw = received.raw
         vehicle_ns = received.vehicle_time_ns
-        head = _HEAD.pack(_RX, len(raw), received.recv_time_ns, _NO_TIME if vehicle_ns is None else vehicle_ns)
+        head = HEAD.pack(RX, len(raw), received.recv_time_ns, NO_TIME if vehicle_ns is None else vehicle_ns)
         with self._lock:
             if self._stopped:
                 self._dropped += 1
@@ -187,7 +165,7 @@ class RecorderProcess:
     def record_sent(self, received: ReceivedMessage) -> None:
         """Queue one frame the ground station sent."""
         raw = received.raw
-        head = _HEAD.pack(_TX, len(raw), received.recv_time_ns, 0)
+        head = HEAD.pack(TX, len(raw), received.recv_time_ns, 0)
         with self._lock:
             if self._stopped:
                 self._dropped += 1
@@ -226,7 +204,7 @@ class RecorderProcess:
             self._tokens += 1
             token = self._tokens
             self._waiting[token] = event
-            self._buffer += _HEAD.pack(_FLUSH, 0, token, 0)
+            self._buffer += HEAD.pack(FLUSH, 0, token, 0)
         self._wake.set()
         if not event.wait(timeout_s):
             raise TimeoutError(f"recorder did not flush within {timeout_s:g} s")
@@ -249,7 +227,7 @@ class RecorderProcess:
             unsub()
         with self._lock:
             if not self._stopped:
-                self._buffer += _HEAD.pack(_CLOSE, 0, 0, 0)
+                self._buffer += HEAD.pack(CLOSE, 0, 0, 0)
                 self._stopped = True
         self._wake.set()
         self._handover.join()
@@ -275,7 +253,7 @@ class RecorderProcess:
             if self._stopped:
                 self._dropped += 1
                 return
-            self._buffer += _HEAD.pack(_CALL, len(body), 0, 0)
+            self._buffer += HEAD.pack(CALL, len(body), 0, 0)
             self._buffer += body
             self._forwarded += 1
 
@@ -288,7 +266,7 @@ class RecorderProcess:
                 data, self._buffer = self._buffer, bytearray()
                 last = self._stopped
             try:
-                _write_all(view_out, data)
+                write_all(view_out, data)
             except OSError as exc:  # the child is gone: stop accepting, count what follows
                 self._fail(f"recorder process for {self.path} stopped taking data ({exc})")
                 break
@@ -297,7 +275,7 @@ class RecorderProcess:
         os.close(view_out)
 
     def _status_loop(self) -> None:
-        reader = _FrameReader(self._status_in)
+        reader = FrameReader(self._status_in)
         try:
             while True:
                 body = reader.read_status()
@@ -331,13 +309,6 @@ class RecorderProcess:
 
 
 # ---------------------------------------------------------------------- helpers
-def _write_all(fd: int, data: bytes | bytearray) -> None:
-    view = memoryview(data)
-    while view:
-        written = os.write(fd, view)
-        view = view[written:]
-
-
 def _lock_while_writing(fd: int) -> None:
     # An exclusive flock on the open file, inherited by the child: it lasts until the child has
     # finished the file, even after we are gone, so a restarted service does not "repair" a
@@ -389,155 +360,3 @@ def _child_env() -> dict[str, str]:
     root = str(Path(__file__).resolve().parents[1])
     path = os.environ.get("PYTHONPATH", "")
     return dict(os.environ, MAVLINK20="1", PYTHONPATH=root + (os.pathsep + path if path else ""))
-
-
-class _FrameReader:
-    """Whole records from a pipe, read in large chunks."""
-
-    def __init__(self, fd: int) -> None:
-        self._fd = fd
-        self._data = b""
-        self._pos = 0
-
-    def _fill(self) -> bool:
-        chunk = os.read(self._fd, 4 << 20)
-        if not chunk:
-            return False
-        self._data = self._data[self._pos:] + chunk if self._pos < len(self._data) else chunk
-        self._pos = 0
-        return True
-
-    def read_status(self) -> bytes | None:
-        """One length-prefixed status body, or ``None`` at end of stream."""
-        while len(self._data) - self._pos < _STATUS_HEAD.size:
-            if not self._fill():
-                return None
-        (length,) = _STATUS_HEAD.unpack_from(self._data, self._pos)
-        while len(self._data) - self._pos < _STATUS_HEAD.size + length:
-            if not self._fill():
-                return None
-        start = self._pos + _STATUS_HEAD.size
-        self._pos = start + length
-        return self._data[start:self._pos]
-
-    def read_records(self) -> list[tuple[int, int, int, bytes]] | None:
-        """Every whole ``(kind, a, b, body)`` available after one read, or ``None`` at the end."""
-        if not self._fill():
-            return None
-        data, pos, end = self._data, self._pos, len(self._data)
-        out = []
-        unpack, size = _HEAD.unpack_from, _HEAD.size
-        while end - pos >= size:
-            kind, length, a, b = unpack(data, pos)
-            stop = pos + size + length
-            if stop > end:
-                break
-            out.append((kind, a, b, data[pos + size:stop]))
-            pos = stop
-        self._pos = pos
-        return out
-
-
-# ---------------------------------------------------------------------- the child
-def _child_main(in_fd: int, status_fd: int, file_fd: int) -> int:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which closes us in order
-
-    def terminate(_signum: int, _frame: Any) -> None:
-        raise SystemExit(0)
-
-    signal.signal(signal.SIGTERM, terminate)
-    from telemetry.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink, new_codec
-    from telemetry.recorder import McapRecorder
-
-    decode = _frame_decoder(new_codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID))
-    reader = _FrameReader(in_fd)
-    stream = io.BufferedWriter(io.FileIO(file_fd, "wb"))
-    recorder: McapRecorder | None = None
-    items = 0
-    token = 0
-    undecodable = 0
-    last_status = 0.0
-
-    def report(finished: bool = False) -> None:
-        counts: dict[str, Any] = {}
-        error = None
-        if recorder is not None:
-            s = recorder.stats()
-            counts = {"raw": s.raw_frames, "typed": s.typed_messages, "eng": s.engineering_messages,
-                      "events": s.events, "dropped": s.dropped + undecodable, "flushes": s.flushes}
-            error = s.error
-        body = pickle.dumps({"counts": counts, "items": items, "token": token, "error": error, "finished": finished})
-        try:
-            _write_all(status_fd, _STATUS_HEAD.pack(len(body)) + body)
-        except OSError:
-            pass  # the parent is gone; the file still gets finished
-
-    wait_s = _STATUS_EVERY_S
-    try:
-        while True:
-            if not select.select([in_fd], [], [], wait_s)[0]:
-                wait_s = recorder.drain() + 0.001 if recorder is not None else _STATUS_EVERY_S
-                continue
-            records = reader.read_records()
-            if records is None:
-                break  # the parent closed the pipe or died: finish what we have
-            closing = False
-            for kind, a, b, body in records:
-                if kind == _RX:
-                    items += 1
-                    try:
-                        msg = decode(body)
-                    except mavlink.MAVError:
-                        undecodable += 1  # the link decoded it with the same pymavlink: not expected
-                        continue
-                    recorder.record(ReceivedMessage(msg, a, body, None if b == _NO_TIME else b))  # type: ignore[union-attr]
-                    if items % _DRAIN_EVERY == 0:  # few live messages: cheap garbage collections
-                        recorder.drain()  # type: ignore[union-attr]
-                elif kind == _TX:
-                    items += 1
-                    recorder.record_sent(ReceivedMessage(None, a, body))  # type: ignore[union-attr]
-                elif kind == _CALL:
-                    items += 1
-                    method, args, kwargs = pickle.loads(body)
-                    if method == "__init__":
-                        config = args[0]
-                        recorder = McapRecorder(stream, channel_map=config["channel_map"], metadata=config["metadata"],
-                                                chunk_size=config["chunk_size"], flush_interval_s=config["flush_interval_s"],
-                                                name=config["name"], threaded=False)
-                    else:
-                        getattr(recorder, method)(*args, **kwargs)
-                elif kind == _FLUSH:
-                    if recorder is not None:
-                        recorder.flush(timeout_s=3600)
-                    token = a
-                    report()
-                    last_status = time.monotonic()
-                elif kind == _CLOSE:
-                    closing = True
-                    break
-            if recorder is not None:
-                wait_s = recorder.drain() + 0.001
-            if closing:
-                break
-            if time.monotonic() - last_status >= _STATUS_EVERY_S:
-                report()
-                last_status = time.monotonic()
-    finally:
-        if recorder is not None:
-            recorder.close()
-        else:
-            stream.close()
-        report(finished=True)
-        os.close(status_fd)
-    return 0
-
-
-def _frame_decoder(codec: Any) -> Any:
-    """``decode(frame_bytes) -> message`` for whole frames, pymavlink's own message objects."""
-    from telemetry.fast_decode import FrameDecoder
-
-    return FrameDecoder(codec).decode
-
-
-if __name__ == "__main__":
-    sys.exit(_child_main(*(int(a) for a in sys.argv[1:4])))

@@ -1,0 +1,151 @@
+"""The child process of :class:`~telemetry.recorder_process.RecorderProcess`:
+``python -m telemetry.recorder_child IN_FD STATUS_FD FILE_FD``.
+
+It reads the pipe records (:mod:`telemetry.recorder_wire`), decodes every received frame again
+with pymavlink's message classes (:class:`~telemetry.fast_decode.FrameDecoder`) and writes
+the file with :class:`~telemetry.recorder.McapRecorder` in synchronous mode, in this one
+thread. It ends when the parent closes the pipe, says CLOSE, or dies, and always finishes the
+file first. SIGINT is ignored (Ctrl-C reaches the whole process group; the parent closes us
+in order); SIGTERM finishes the file and exits.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import select
+import signal
+import sys
+import time
+from typing import Any, NamedTuple
+
+from telemetry.recorder_wire import CALL, CLOSE, FLUSH, NO_TIME, RX, STATUS_EVERY_S, STATUS_HEAD, TX, FrameReader, write_all
+
+__all__ = ["main"]
+
+_WRITE_EVERY = 256  # frames decoded before they are written: few live objects, cheap garbage collection
+
+
+class _Received(NamedTuple):
+    """What the recorder reads of a received message (a lighter ReceivedMessage)."""
+
+    msg: Any
+    recv_time_ns: int
+    raw: bytes
+    vehicle_time_ns: int | None
+
+
+def main(in_fd: int, status_fd: int, file_fd: int) -> int:
+    """Record what arrives on ``in_fd`` into the open file ``file_fd``; report on ``status_fd``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which closes us in order
+
+    def terminate(_signum: int, _frame: Any) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, terminate)
+    from telemetry.link_api import ReceivedMessage
+    from telemetry.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink, new_codec
+    from telemetry.recorder import McapRecorder
+
+    decode = _frame_decoder(new_codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID))
+    reader = FrameReader(in_fd)
+    stream = io.BufferedWriter(io.FileIO(file_fd, "wb"))
+    recorder: McapRecorder | None = None
+    items = 0
+    token = 0
+    undecodable = 0
+    last_status = 0.0
+
+    def report(finished: bool = False) -> None:
+        counts: dict[str, Any] = {}
+        error = None
+        if recorder is not None:
+            s = recorder.stats()
+            counts = {"raw": s.raw_frames, "typed": s.typed_messages, "eng": s.engineering_messages,
+                      "events": s.events, "dropped": s.dropped + undecodable, "flushes": s.flushes}
+            error = s.error
+        body = pickle.dumps({"counts": counts, "items": items, "token": token, "error": error, "finished": finished})
+        try:
+            write_all(status_fd, STATUS_HEAD.pack(len(body)) + body)
+        except OSError:
+            pass  # the parent is gone; the file still gets finished
+
+    wait_s = STATUS_EVERY_S
+    try:
+        while True:
+            if not select.select([in_fd], [], [], wait_s)[0]:
+                wait_s = recorder.drain() + 0.001 if recorder is not None else STATUS_EVERY_S
+                continue
+            records = reader.read_records()
+            if records is None:
+                break  # the parent closed the pipe or died: finish what we have
+            closing = False
+            pending: list[_Received] = []  # received frames, written in batches straight through
+            for kind, a, b, body in records:
+                if kind == RX:
+                    items += 1
+                    try:
+                        msg = decode(body)
+                    except mavlink.MAVError:
+                        undecodable += 1  # the link decoded it with the same pymavlink: not expected
+                        continue
+                    pending.append(_Received(msg, a, body, None if b == NO_TIME else b))
+                    if len(pending) >= _WRITE_EVERY:
+                        recorder.write_received(pending)  # type: ignore[union-attr]
+                        pending = []
+                    continue
+                if pending:  # keep the order: everything received before this record first
+                    recorder.write_received(pending)  # type: ignore[union-attr]
+                    pending = []
+                if kind == TX:
+                    items += 1
+                    recorder.record_sent(ReceivedMessage(None, a, body))  # type: ignore[union-attr]
+                elif kind == CALL:
+                    items += 1
+                    method, args, kwargs = pickle.loads(body)
+                    if method == "__init__":
+                        config = args[0]
+                        recorder = McapRecorder(stream, channel_map=config["channel_map"], metadata=config["metadata"],
+                                                chunk_size=config["chunk_size"], flush_interval_s=config["flush_interval_s"],
+                                                name=config["name"], threaded=False)
+                    else:
+                        getattr(recorder, method)(*args, **kwargs)
+                        recorder.drain()  # type: ignore[union-attr]  # a new channel map applies from here on
+                elif kind == FLUSH:
+                    if recorder is not None:
+                        recorder.flush(timeout_s=3600)
+                    token = a
+                    report()
+                    last_status = time.monotonic()
+                elif kind == CLOSE:
+                    closing = True
+                    break
+            if pending:
+                recorder.write_received(pending)  # type: ignore[union-attr]
+            if recorder is not None:
+                wait_s = recorder.drain() + 0.001
+            if closing:
+                break
+            if time.monotonic() - last_status >= STATUS_EVERY_S:
+                report()
+                last_status = time.monotonic()
+    finally:
+        if recorder is not None:
+            recorder.close()
+        else:
+            stream.close()
+        report(finished=True)
+        os.close(status_fd)
+    return 0
+
+
+def _frame_decoder(codec: Any) -> Any:
+    """``decode(frame_bytes) -> message`` for whole frames, pymavlink's own message objects."""
+    from telemetry.fast_decode import FrameDecoder
+
+    return FrameDecoder(codec).decode
+
+
+if __name__ == "__main__":
+    sys.exit(main(*(int(a) for a in sys.argv[1:4])))
