@@ -254,3 +254,25 @@ def test_a_channel_map_arriving_later_keeps_both_layouts_readable(tmp_path):
         assert recording.channel_map.unit("fhp.alpha") == "deg"
     assert list(series["fhp.v_tas"].values) == [10.0] * 50 + [11.0] * 50
     assert list(series["fhp.alpha"].values) == [2.0] * 50 + [3.0] * 50
+
+
+def test_synchronous_mode_writes_in_the_callers_thread_and_keeps_the_order(tmp_path):
+    from telemetry.link_api import ReceivedMessage
+
+    path = tmp_path / "sync.mcap"
+    rec = McapRecorder(path, threaded=False)
+    codec, dec = new_codec(1, 1), new_codec(2, 2)
+    frames = [bytes(attitude(i).pack(codec)) for i in range(10)]
+    received = [ReceivedMessage(dec.parse_buffer(f)[0], 1_000 + i, f) for i, f in enumerate(frames)]
+    rec.log_event("info", "manoeuvre.start", time_ns=999, manoeuvre_id="m")  # queued
+    rec.write_received(received)  # the queued event is written first
+    assert rec.stats().raw_frames == 10 and rec.stats().events == 1 and rec.stats().queued == 0
+    rec.close()
+    _summary, messages, _m, _a = _read(path)
+    assert [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"] == list(range(10))
+    threaded = McapRecorder(tmp_path / "threaded.mcap")
+    with pytest.raises(RuntimeError, match="threaded=False"):
+        threaded.write_received(received)
+    with pytest.raises(RuntimeError, match="threaded=False"):
+        threaded.drain()
+    threaded.close()
