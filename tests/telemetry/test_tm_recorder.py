@@ -14,7 +14,6 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from telemetry.mcap_io import decoder_factories
 
 from telemetry.channels import ChannelMap
 from telemetry.link import open_link
@@ -22,22 +21,10 @@ from telemetry.mavlink import mavlink, new_codec
 from telemetry.recorder import McapRecorder
 from telemetry.recording_errors import RecordingError
 from telemetry.recover import recover_mcap
-from tm_traffic import Vehicle, attitude, unknown_frame
+from tm_traffic import Vehicle, attitude, fhp_message, read_recording, unknown_frame
 
 pytestmark = pytest.mark.timeout(60)
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _fhp(t_us: int, v: float):
-    return mavlink.MAVLink_debug_float_array_message(t_us, b"FHP", 1, [v, 2.0, -1.0, 101000.0, 101060.0] + [0.0] * 53)
-
-
-def _read(path: Path):
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=decoder_factories())
-        summary = reader.get_summary()
-        messages = [(c.topic, m, d) for _s, c, m, d in reader.iter_decoded_messages(log_time_order=True)] if summary else []
-        return summary, messages, list(reader.iter_metadata()), list(reader.iter_attachments())
 
 
 def test_recording_has_raw_typed_engineering_events_metadata_and_index(tmp_path):
@@ -50,7 +37,7 @@ def test_recording_has_raw_typed_engineering_events_metadata_and_index(tmp_path)
     try:
         for i in range(200):
             sent.append(vehicle.send(attitude(10 * i, roll=i / 1000)))
-            sent.append(vehicle.send(_fhp(10_000 * i, 10.0 + i / 100)))
+            sent.append(vehicle.send(fhp_message(10_000 * i, 10.0 + i / 100)))
         vehicle.send_raw(unknown_frame(vehicle.codec.seq))
         vehicle.codec.seq += 1
         sent.append(unknown_frame((vehicle.codec.seq - 1) % 256))
@@ -64,7 +51,7 @@ def test_recording_has_raw_typed_engineering_events_metadata_and_index(tmp_path)
         rec.close()
         vehicle.close()
     assert rec.error is None and rec.stats().dropped == 0
-    summary, messages, metadata, attachments = _read(path)
+    summary, messages, metadata, attachments = read_recording(path)
     counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
     assert counts["/mavlink/raw"] == 401 and counts["/mavlink/ATTITUDE"] == 200
     assert counts["/mavlink/DEBUG_FLOAT_ARRAY"] == 200 and counts["/eng/FHP"] == 200
@@ -117,7 +104,7 @@ def test_sigkilled_recorder_loses_at_most_the_last_second_and_recovers(tmp_path)
         _read_strict(path)
     report = recover_mcap(path, tmp_path / "recovered.mcap")
     assert not report.was_complete
-    summary, messages, metadata, _att = _read(tmp_path / "recovered.mcap")
+    summary, messages, metadata, _att = read_recording(tmp_path / "recovered.mcap")
     stamps = [d.time_boot_ms for topic, _m, d in messages if topic == "/mavlink/ATTITUDE"]
     assert stamps == list(range(len(stamps)))  # nothing missing before the cut
     last_recorded_ns = sent_at[stamps[-1]]
@@ -183,7 +170,7 @@ def test_full_disk_stops_recording_cleanly_and_keeps_what_was_flushed(tmp_path):
     assert isinstance(rec.error, OSError)
     assert rec.stats().dropped > 0
     report = recover_mcap(path, tmp_path / "full.recovered.mcap")
-    _summary, messages, _md, _att = _read(tmp_path / "full.recovered.mcap")
+    _summary, messages, _md, _att = read_recording(tmp_path / "full.recovered.mcap")
     stamps = [d.time_boot_ms for topic, _m, d in messages if topic == "/mavlink/ATTITUDE"]
     assert len(stamps) > 500 and stamps == list(range(len(stamps)))
     assert report.messages >= 2 * len(stamps)
@@ -212,7 +199,7 @@ def test_recover_rejects_non_mcap_and_handles_every_cut(tmp_path):
         cut_file.write_bytes(data[:cut])
         out = tmp_path / f"cut{cut}.out.mcap"
         report = recover_mcap(cut_file, out)
-        summary, messages, _m, _a = _read(out)
+        summary, messages, _m, _a = read_recording(out)
         assert summary is not None and summary.chunk_indexes
         stamps = [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"]
         assert stamps == list(range(len(stamps))) and len(stamps) >= previous
@@ -268,7 +255,7 @@ def test_synchronous_mode_writes_in_the_callers_thread_and_keeps_the_order(tmp_p
     rec.write_received(received)  # the queued event is written first
     assert rec.stats().raw_frames == 10 and rec.stats().events == 1 and rec.stats().queued == 0
     rec.close()
-    _summary, messages, _m, _a = _read(path)
+    _summary, messages, _m, _a = read_recording(path)
     assert [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"] == list(range(10))
     threaded = McapRecorder(tmp_path / "threaded.mcap")
     with pytest.raises(RuntimeError, match="threaded=False"):

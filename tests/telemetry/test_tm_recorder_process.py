@@ -11,37 +11,23 @@ import time
 from pathlib import Path
 
 import pytest
-from mcap.reader import make_reader
 
 from telemetry.channels import ChannelMap
 from telemetry.link import open_link
 from telemetry.link_api import ReceivedMessage
-from telemetry.mavlink import mavlink, new_codec
-from telemetry.mcap_io import decoder_factories
+from telemetry.mavlink import new_codec
 from telemetry.recorder import McapRecorder
 from telemetry.recorder_process import RecorderProcess
 from telemetry.recover import recover_mcap
-from tm_traffic import Vehicle, attitude, unknown_frame
+from tm_traffic import Vehicle, attitude, fhp_message, read_recording, unknown_frame
 
 pytestmark = pytest.mark.timeout(90)
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _fhp(t_us: int, v: float):
-    return mavlink.MAVLink_debug_float_array_message(t_us, b"FHP", 1, [v, 2.0, -1.0, 101000.0, 101060.0] + [0.0] * 53)
-
-
-def _read(path: Path):
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=decoder_factories())
-        summary = reader.get_summary()
-        messages = [(c.topic, m, d) for _s, c, m, d in reader.iter_decoded_messages(log_time_order=True)] if summary else []
-        return summary, messages, list(reader.iter_metadata()), list(reader.iter_attachments())
-
-
 def _content(path: Path):
     """Everything a reader sees, in a comparable form (protobuf messages as their bytes)."""
-    summary, messages, metadata, attachments = _read(path)
+    summary, messages, metadata, attachments = read_recording(path)
     topics = sorted(c.topic for c in summary.channels.values())
     rows = [(topic, m.log_time, m.sequence, m.data) for topic, m, _d in messages]
     return topics, rows, sorted((m.name, tuple(sorted(m.metadata.items()))) for m in metadata), sorted(a.name for a in attachments)
@@ -76,7 +62,7 @@ def test_the_process_writes_the_same_recording_as_the_in_thread_recorder(tmp_pat
             rec.attach(link)
         for i in range(300):
             vehicle.send(attitude(10 * i, roll=i / 1000))
-            vehicle.send(_fhp(10_000 * i, 10.0 + i / 100))
+            vehicle.send(fhp_message(10_000 * i, 10.0 + i / 100))
         vehicle.send_raw(unknown_frame(vehicle.codec.seq))
         link.flush()
         for rec in (in_thread, child):
@@ -126,7 +112,7 @@ def test_a_killed_writer_process_is_reported_counts_what_follows_and_leaves_a_re
     rec.close()
     report = recover_mcap(path, tmp_path / "recovered.mcap")
     assert not report.was_complete
-    _s, messages, _m, _a = _read(tmp_path / "recovered.mcap")
+    _s, messages, _m, _a = read_recording(tmp_path / "recovered.mcap")
     stamps = [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"]
     assert stamps == list(range(500))
 
@@ -170,7 +156,7 @@ def test_when_hapgs_record_is_sigkilled_its_writer_still_finishes_the_file(tmp_p
         if proc.poll() is None:
             proc.kill()
         proc.stdout.close()
-    summary, messages, metadata, _att = _read(path)  # complete: summary and index written
+    summary, messages, metadata, _att = read_recording(path)  # complete: summary and index written
     assert summary is not None and summary.chunk_indexes
     stamps = [d.time_boot_ms for topic, _m, d in messages if topic == "/mavlink/ATTITUDE"]
     assert stamps == list(range(len(stamps))) and stamps
@@ -191,7 +177,7 @@ def test_ctrl_c_to_the_whole_process_group_still_closes_the_recording_in_order(t
             proc.kill()
     assert proc.returncode == 0, out
     assert f"recorded {len(sent_at)} messages" in out
-    _summary, messages, _m, _a = _read(path)
+    _summary, messages, _m, _a = read_recording(path)
     stamps = [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"]
     assert stamps == list(range(len(sent_at)))
 
@@ -231,7 +217,7 @@ def test_a_full_disk_in_the_writer_process_is_reported_and_what_was_flushed_stay
     assert "File too large" in error and str(path) in error
     assert written > 500 and dropped > 0 and written + dropped == 40_000
     report = recover_mcap(path, tmp_path / "full.recovered.mcap")
-    _s, messages, _m, _a = _read(tmp_path / "full.recovered.mcap")
+    _s, messages, _m, _a = read_recording(tmp_path / "full.recovered.mcap")
     stamps = [d.time_boot_ms for topic, _mm, d in messages if topic == "/mavlink/ATTITUDE"]
     assert len(stamps) > 500 and stamps == list(range(len(stamps)))
     assert report.messages >= 2 * len(stamps)
@@ -247,4 +233,4 @@ def test_the_file_stays_locked_until_the_writer_has_finished_it(tmp_path):
     assert wait_until_unlocked(path, timeout_s=0.2) is False  # a restarted service must not repair it now
     rec.close()
     assert wait_until_unlocked(path, timeout_s=0.2) is True
-    assert _read(path)[0] is not None
+    assert read_recording(path)[0] is not None

@@ -1,9 +1,15 @@
-"""Traffic helpers for the telemetry tests: real pymavlink bytes on real loopback sockets."""
+"""Helpers for the telemetry tests: real pymavlink bytes on real loopback sockets, and reading
+recordings back with the mcap reader."""
 
 from __future__ import annotations
 
 import socket
 import struct
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from telemetry.mcap_io import decoder_factories
 from telemetry.mavlink import mavlink, new_codec
 
 
@@ -46,3 +52,15 @@ def unknown_frame(seq: int, msgid: int = 42_000, payload: bytes = b"\x01\x02\x03
     return header + payload + struct.pack("<H", crc.crc)
 
 
+def fhp_message(t_us: int, v: float):
+    """A five-hole-probe DEBUG_FLOAT_ARRAY (array 1) with V_TAS ``v`` m/s at vehicle time ``t_us`` µs."""
+    return mavlink.MAVLink_debug_float_array_message(t_us, b"FHP", 1, [v, 2.0, -1.0, 101000.0, 101060.0] + [0.0] * 53)
+
+
+def read_recording(path: Path):
+    """``(summary, [(topic, message, decoded)] in log-time order, metadata, attachments)`` of an MCAP file."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=decoder_factories())
+        summary = reader.get_summary()
+        messages = [(c.topic, m, d) for _s, c, m, d in reader.iter_decoded_messages(log_time_order=True)] if summary else []
+        return summary, messages, list(reader.iter_metadata()), list(reader.iter_attachments())
