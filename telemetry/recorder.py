@@ -29,7 +29,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -42,7 +42,7 @@ from telemetry.mcap_writer import FastMcapWriter
 from telemetry.recording_errors import RecorderDiskError
 from telemetry.schemas import LOG_LEVELS, ProtoCodec, array_codec, event_codec, mavlink_codec
 
-__all__ = ["McapRecorder", "RecorderStats", "RAW_TOPIC", "TX_RAW_TOPIC", "EVENTS_TOPIC", "PROFILE"]
+__all__ = ["McapRecorder", "LinkAttachment", "RecorderStats", "RAW_TOPIC", "TX_RAW_TOPIC", "EVENTS_TOPIC", "PROFILE"]
 
 RAW_TOPIC = "/mavlink/raw"
 TX_RAW_TOPIC = "/mavlink/tx_raw"
@@ -66,7 +66,37 @@ class RecorderStats:
     error: str | None
 
 
-class McapRecorder:
+class LinkAttachment:
+    """``attach(link)`` for a recorder: its ``record``/``record_sent`` become link subscribers.
+
+    The recorder keeps the subscriptions in ``_unsubscribes`` and calls :meth:`_detach_all`
+    when it closes. Shared by :class:`McapRecorder` and
+    :class:`~telemetry.recorder_process.RecorderProcess`.
+    """
+
+    _unsubscribes: list[Unsubscribe]
+    record: Callable[[ReceivedMessage], None]
+    record_sent: Callable[[ReceivedMessage], None]
+
+    def attach(self, link: Any) -> Unsubscribe:
+        """Record everything ``link`` receives (and sends, if it offers ``subscribe_sent``)."""
+        unsubs = [link.subscribe(self.record)]
+        if hasattr(link, "subscribe_sent"):
+            unsubs.append(link.subscribe_sent(self.record_sent))
+        self._unsubscribes.extend(unsubs)
+
+        def detach() -> None:
+            for unsub in unsubs:
+                unsub()
+
+        return detach
+
+    def _detach_all(self) -> None:
+        for unsub in self._unsubscribes:
+            unsub()
+
+
+class McapRecorder(LinkAttachment):
     """Record a MAVLink link (and ground-station events) into one MCAP file.
 
     Parameters
@@ -132,19 +162,6 @@ class McapRecorder:
             self._thread.start()
 
     # ------------------------------------------------------------------ public API
-    def attach(self, link: Any) -> Unsubscribe:
-        """Record everything ``link`` receives (and sends, if it offers ``subscribe_sent``)."""
-        unsubs = [link.subscribe(self._queue.put)]
-        if hasattr(link, "subscribe_sent"):
-            unsubs.append(link.subscribe_sent(lambda r: self._queue.put(("tx", r))))
-        self._unsubscribes.extend(unsubs)
-
-        def detach() -> None:
-            for unsub in unsubs:
-                unsub()
-
-        return detach
-
     def record(self, received: ReceivedMessage) -> None:
         """Queue one received message (thread-safe, returns at once)."""
         self._queue.put(received)
@@ -208,8 +225,7 @@ class McapRecorder:
         if self._closed:
             return self.path
         self._closed = True
-        for unsub in self._unsubscribes:
-            unsub()
+        self._detach_all()
         self._queue.put(None)
         if self._thread is None:
             while not self._step(block=False):
@@ -242,9 +258,8 @@ class McapRecorder:
 
     def _step(self, *, block: bool) -> bool:
         """Write what is queued (waiting up to the next flush when ``block``); True on stop."""
-        timeout = max(0.0, (self._last_flush + self._flush_interval_ns - time.monotonic_ns()) / 1e9)
         try:
-            item = self._queue.get(timeout=timeout) if block else self._queue.get_nowait()
+            item = self._queue.get(timeout=self._until_flush_s()) if block else self._queue.get_nowait()
         except queue.Empty:
             item = False
         stop = item is None
@@ -263,11 +278,7 @@ class McapRecorder:
                 break
             stop = stop or item is None
         self._write_batch(batch)
-        now = time.monotonic_ns()
-        if markers or stop or now - self._last_flush >= self._flush_interval_ns:
-            self._guarded(self._writer.flush)
-            self._counts["flushes"] += 1
-            self._last_flush = now
+        self._flush_if_due(force=bool(markers) or stop)
         for marker in markers:
             marker.set()
         return stop
@@ -283,24 +294,8 @@ class McapRecorder:
             raise RuntimeError("write_received() is for a recorder made with threaded=False")
         if not self._queue.empty():
             self.drain()
-        if self.error is not None:
-            self._counts["dropped"] += len(batch)
-            return
-        write = self._write_received
-        for position, item in enumerate(batch):
-            try:
-                write(item)
-            except OSError as exc:
-                self._fail(exc)
-                self._counts["dropped"] += len(batch) - position
-                return
-            except Exception:  # noqa: BLE001 - one bad message must not stop the recording
-                self._counts["dropped"] += 1
-                _log.exception("could not record %r", item)
-        if time.monotonic_ns() - self._last_flush >= self._flush_interval_ns:
-            self._guarded(self._writer.flush)
-            self._counts["flushes"] += 1
-            self._last_flush = time.monotonic_ns()
+        self._write_batch(batch, self._write_received)
+        self._flush_if_due()
 
     def drain(self) -> float:
         """Synchronous mode (``threaded=False``): write everything queued, flush when due.
@@ -312,18 +307,27 @@ class McapRecorder:
         while not self._queue.empty():
             self._step(block=False)
         self._step(block=False)
+        return self._until_flush_s()
+
+    def _until_flush_s(self) -> float:
         return max(0.0, (self._last_flush + self._flush_interval_ns - time.monotonic_ns()) / 1e9)
 
-    def _write_batch(self, batch: list[Any]) -> None:
+    def _flush_if_due(self, *, force: bool = False) -> None:
+        now = time.monotonic_ns()
+        if force or now - self._last_flush >= self._flush_interval_ns:
+            self._guarded(self._writer.flush)
+            self._counts["flushes"] += 1
+            self._last_flush = now
+
+    def _write_batch(self, batch: list[Any], write: Any = None) -> None:
+        """Write ``batch`` with ``write(item)`` (default: received messages and commands alike)."""
         if self.error is not None:
             self._counts["dropped"] += len(batch)
             return
+        write = write or self._write_item
         for position, item in enumerate(batch):
             try:
-                if isinstance(item, ReceivedMessage):
-                    self._write_received(item)
-                else:
-                    self._write_command(item)
+                write(item)
             except OSError as exc:
                 self._fail(exc)
                 self._counts["dropped"] += len(batch) - position
@@ -331,6 +335,12 @@ class McapRecorder:
             except Exception:  # noqa: BLE001 - one bad message must not stop the recording
                 self._counts["dropped"] += 1
                 _log.exception("could not record %r", item)
+
+    def _write_item(self, item: Any) -> None:
+        if isinstance(item, ReceivedMessage):
+            self._write_received(item)
+        else:
+            self._write_command(item)
 
     def _write_received(self, received: ReceivedMessage) -> None:
         writer, t = self._writer, received.recv_time_ns

@@ -40,7 +40,7 @@ from typing import Any
 
 from telemetry.channels import ChannelMap
 from telemetry.link_api import ReceivedMessage, Unsubscribe
-from telemetry.recorder import RecorderStats
+from telemetry.recorder import LinkAttachment, RecorderStats
 from telemetry.recording_errors import RecorderDiskError
 from telemetry.recorder_wire import CALL, CLOSE, FLUSH, HEAD, NO_TIME, RX, TX, FrameReader, write_all
 from telemetry.schemas import LOG_LEVELS
@@ -51,7 +51,7 @@ _HANDOVER_S = 0.01  # how often the parent's buffer goes to the pipe
 _PIPE_BYTES = 1 << 20
 
 
-class RecorderProcess:
+class RecorderProcess(LinkAttachment):
     """Record a MAVLink link (and ground-station events) into one MCAP file, in a child process.
 
     The same public interface as :class:`telemetry.recorder.McapRecorder`; every method
@@ -135,19 +135,6 @@ class RecorderProcess:
         text = self._status.get("error") or self._dead
         return None if text is None else RecorderDiskError(text)
 
-    def attach(self, link: Any) -> Unsubscribe:
-        """Record everything ``link`` receives (and sends, if it offers ``subscribe_sent``)."""
-        unsubs = [link.subscribe(self.record)]
-        if hasattr(link, "subscribe_sent"):
-            unsubs.append(link.subscribe_sent(self.record_sent))
-        self._unsubscribes.extend(unsubs)
-
-        def detach() -> None:
-            for unsub in unsubs:
-                unsub()
-
-        return detach
-
     def record(self, received: ReceivedMessage) -> None:
         """Queue one received message (thread-safe, returns at once)."""
         raw = received.raw
@@ -223,8 +210,7 @@ class RecorderProcess:
         if self._closed:
             return self.path
         self._closed = True
-        for unsub in self._unsubscribes:
-            unsub()
+        self._detach_all()
         with self._lock:
             if not self._stopped:
                 self._buffer += HEAD.pack(CLOSE, 0, 0, 0)

@@ -154,13 +154,11 @@ class ProtoCodec:
         values.update(extra)
         return self.message_class(**values).SerializeToString()
 
-    def encode_array(self, vehicle_ns: int, data: Sequence[float], indices: Sequence[int]) -> bytes:
-        """Serialize an engineering array sample (see :func:`array_codec`)."""
-        assert self.fast is not None
-        return self.fast.encode_values([vehicle_ns] + [data[i] for i in indices])
-
     def array_encoder(self, indices: Sequence[int]) -> Any:
-        """``encode(vehicle_ns, data) -> bytes``, :meth:`encode_array` with the indices fixed (faster)."""
+        """``encode(vehicle_ns, data) -> bytes`` for engineering array samples (see :func:`array_codec`).
+
+        Channel *k* is ``data[indices[k]]``; ``vehicle_ns`` is the sample's vehicle time, ns.
+        """
         assert self.fast is not None
         pick = _tuple_getter(operator.itemgetter, tuple(indices))
         encode_values = self.fast.encode_values
@@ -240,7 +238,7 @@ def mavlink_codec(message_class: Any) -> ProtoCodec:
 def array_codec(array_name: str, channels: Sequence[str]) -> ProtoCodec:
     """Protobuf codec for one engineering array: ``vehicle_time_ns`` (fixed64) plus a float per channel.
 
-    ``codec.encode_array(vehicle_ns, data, indices)`` packs ``data[indices[k]]`` as channel *k*.
+    ``codec.array_encoder(indices)(vehicle_ns, data)`` packs ``data[indices[k]]`` as channel *k*.
     """
     safe = field_name(array_name)
     fp = descriptor_pb2.FileDescriptorProto(name=f"hapgs/eng/{safe}.proto", package="hapgs.eng", syntax="proto3")
