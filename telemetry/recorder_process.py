@@ -137,29 +137,12 @@ class RecorderProcess(LinkAttachment):
 
     def record(self, received: ReceivedMessage) -> None:
         """Queue one received message (thread-safe, returns at once)."""
-        raw = received.raw
         vehicle_ns = received.vehicle_time_ns
-        head = HEAD.pack(RX, len(raw), received.recv_time_ns, NO_TIME if vehicle_ns is None else vehicle_ns)
-        with self._lock:
-            if self._stopped:
-                self._dropped += 1
-                return
-            buffer = self._buffer
-            buffer += head
-            buffer += raw
-            self._forwarded += 1
+        self._append(RX, received.recv_time_ns, NO_TIME if vehicle_ns is None else vehicle_ns, received.raw)
 
     def record_sent(self, received: ReceivedMessage) -> None:
         """Queue one frame the ground station sent."""
-        raw = received.raw
-        head = HEAD.pack(TX, len(raw), received.recv_time_ns, 0)
-        with self._lock:
-            if self._stopped:
-                self._dropped += 1
-                return
-            self._buffer += head
-            self._buffer += raw
-            self._forwarded += 1
+        self._append(TX, received.recv_time_ns, 0, received.raw)
 
     def log_event(self, level: str, name: str, message: str = "", *, time_ns: int | None = None, **fields: Any) -> None:
         """Record a ground-station event on ``/events`` (see :meth:`McapRecorder.log_event`)."""
@@ -234,13 +217,18 @@ class RecorderProcess(LinkAttachment):
 
     # ------------------------------------------------------------------ parent threads
     def _call(self, method: str, *args: Any, **kwargs: Any) -> None:
-        body = pickle.dumps((method, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+        self._append(CALL, 0, 0, pickle.dumps((method, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL))
+
+    def _append(self, kind: int, a: int, b: int, body: bytes) -> None:
+        """Queue one counted record for the child (see telemetry.recorder_wire); refused once stopped."""
+        head = HEAD.pack(kind, len(body), a, b)
         with self._lock:
             if self._stopped:
                 self._dropped += 1
                 return
-            self._buffer += HEAD.pack(CALL, len(body), 0, 0)
-            self._buffer += body
+            buffer = self._buffer
+            buffer += head
+            buffer += body
             self._forwarded += 1
 
     def _handover_loop(self) -> None:
