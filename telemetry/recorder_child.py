@@ -11,6 +11,7 @@ in order); SIGTERM finishes the file and exits.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import os
 import pickle
@@ -44,11 +45,12 @@ def main(in_fd: int, status_fd: int, file_fd: int) -> int:
         raise SystemExit(0)
 
     signal.signal(signal.SIGTERM, terminate)
+    from telemetry.fast_decode import FrameDecoder
     from telemetry.link_api import ReceivedMessage
     from telemetry.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink, new_codec
     from telemetry.recorder import McapRecorder
 
-    decode = _frame_decoder(new_codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID))
+    decode = FrameDecoder(new_codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)).decode
     reader = FrameReader(in_fd)
     stream = io.BufferedWriter(io.FileIO(file_fd, "wb"))
     recorder: McapRecorder | None = None
@@ -58,14 +60,11 @@ def main(in_fd: int, status_fd: int, file_fd: int) -> int:
     last_status = 0.0
 
     def report(finished: bool = False) -> None:
-        counts: dict[str, Any] = {}
-        error = None
+        stats = None
         if recorder is not None:
-            s = recorder.stats()
-            counts = {"raw": s.raw_frames, "typed": s.typed_messages, "eng": s.engineering_messages,
-                      "events": s.events, "dropped": s.dropped + undecodable, "flushes": s.flushes}
-            error = s.error
-        body = pickle.dumps({"counts": counts, "items": items, "token": token, "error": error, "finished": finished})
+            stats = recorder.stats()
+            stats = dataclasses.replace(stats, dropped=stats.dropped + undecodable)
+        body = pickle.dumps({"stats": stats, "items": items, "token": token, "finished": finished})
         try:
             write_all(status_fd, STATUS_HEAD.pack(len(body)) + body)
         except OSError:
@@ -138,13 +137,6 @@ def main(in_fd: int, status_fd: int, file_fd: int) -> int:
         report(finished=True)
         os.close(status_fd)
     return 0
-
-
-def _frame_decoder(codec: Any) -> Any:
-    """``decode(frame_bytes) -> message`` for whole frames, pymavlink's own message objects."""
-    from telemetry.fast_decode import FrameDecoder
-
-    return FrameDecoder(codec).decode
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ What survives what:
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import subprocess
@@ -109,7 +110,7 @@ class RecorderProcess(LinkAttachment):
         self._dropped = 0  # items refused after the child failed
         self._stopped = False  # no more items accepted
         self._dead: str | None = None
-        self._status: dict[str, Any] = {"counts": {}, "items": 0, "token": 0, "error": None, "finished": False}
+        self._status: dict[str, Any] = {"stats": None, "items": 0, "token": 0, "finished": False}
         self._tokens = 0
         self._waiting: dict[int, threading.Event] = {}
         self._wake = threading.Event()
@@ -132,7 +133,8 @@ class RecorderProcess(LinkAttachment):
     @property
     def error(self) -> RecorderDiskError | None:
         """Why recording stopped (a disk error in the child, or the child died), else ``None``."""
-        text = self._status.get("error") or self._dead
+        stats = self._status["stats"]
+        text = (stats.error if stats is not None else None) or self._dead
         return None if text is None else RecorderDiskError(text)
 
     def record(self, received: ReceivedMessage) -> None:
@@ -182,11 +184,10 @@ class RecorderProcess(LinkAttachment):
     def stats(self) -> RecorderStats:
         """Counters as last reported by the child, plus what the parent refused or still holds."""
         status = self._status
-        c = status["counts"]
-        queued = max(0, self._forwarded - status["items"])
-        return RecorderStats(c.get("raw", 0), c.get("typed", 0), c.get("eng", 0), c.get("events", 0),
-                             c.get("dropped", 0) + self._dropped, c.get("flushes", 0), queued,
-                             None if self.error is None else str(self.error))
+        child = status["stats"] or RecorderStats(0, 0, 0, 0, 0, 0, 0, None)
+        error = self.error
+        return dataclasses.replace(child, dropped=child.dropped + self._dropped, queued=max(0, self._forwarded - status["items"]),
+                                   error=None if error is None else str(error))
 
     def close(self, *, timeout_s: float = 600.0) -> Path:
         """Detach, let the child write everything handed in and finish the file; wait for it."""
@@ -259,7 +260,7 @@ class RecorderProcess(LinkAttachment):
                 self._status = status
                 self._release(status["token"])
         finally:
-            if not self._status.get("finished"):
+            if not self._status["finished"]:
                 code = self._proc.wait()
                 self._fail(f"recorder process for {self.path} ended unexpectedly (exit code {code}); "
                            f"what it flushed stays readable (hapgs mcap recover)")

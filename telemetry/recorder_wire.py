@@ -13,9 +13,10 @@ kind    a, b                         body
 5 CLOSE 0, 0                         (none)
 ======  ===========================  ==============================================
 
-Child → parent: ``u32 length`` and a pickled status dict (counters, items read, the last
-flush token done, the error text, whether the file is finished), after every flush, at
-least every 0.25 s while data flows, and when the file is finished.
+Child → parent: ``u32 length`` and a pickled status dict (``stats``: the child recorder's
+``RecorderStats`` or ``None`` before it exists; ``items``: records read; ``token``: the last
+flush done; ``finished``: the file is complete), after every flush, at least every 0.25 s
+while data flows, and when the file is finished.
 """
 
 from __future__ import annotations
