@@ -112,11 +112,9 @@ def setup_mmsg(sock):
         hdr.control = meta_addr + ctl_at + i * CTL
         hdr.controllen = CTL
     pristine = bytes(meta[:iov_at])
+    # UdpPump switched SO_TIMESTAMPNS on before starting us; where that failed, the type check
+    # below sends every datagram to time_ns()
     so_timestampns = getattr(socket, "SO_TIMESTAMPNS", 35)  # 35 in asm-generic/socket.h
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 1)
-    except OSError:
-        pass  # no kernel stamps: the type check below sends every datagram to time_ns()
     # cmsghdr {size_t len; int level; int type;} then struct timespec {time_t; long}: with
     # native alignment the timespec lands at CMSG_DATA = CMSG_ALIGN(sizeof(cmsghdr)).
     cmsg_fmt = "%dxiill" % c.sizeof(c.c_size_t)
