@@ -388,9 +388,6 @@ class MavlinkLink:
                 _log.exception("send subscriber failed")
 
     def _read_loop(self) -> None:
-        if self._batched:
-            self._read_batches()
-            return
         recv, put, now = self._transport.recv, self._queue.put, time.time_ns
         flushes = self._flush_requests
         try:
