@@ -1,10 +1,12 @@
 """Lossless MAVLink link over UDP, TCP or serial: :func:`open_link` → :class:`MavlinkLink`.
 
-Two threads per link. The *reader* does nothing but take datagrams from the transport into
-an unbounded queue together with their UTC receive time, so the kernel buffer (32 MiB for
-UDP) is drained even when decoding falls behind. The *decoder* feeds each chunk to
-pymavlink's ``parse_buffer``, counts every frame, bad CRC, garbage byte, truncated datagram,
-unknown id and per-(sysid, compid) sequence gap, and calls the subscribers.
+UDP: the transport's pump process (telemetry.udp_pump) drains the socket and stamps each
+datagram; one *decoder* thread here reads the pump's pipe and decodes. TCP and serial: a
+*reader* thread takes chunks from the transport into an unbounded queue with their UTC
+receive time, and the *decoder* thread takes them from there. The decoder decodes whole-frame
+datagrams with :class:`telemetry.fast_decode.FrameDecoder` and anything else with pymavlink's
+``parse_buffer``, counts every frame, bad CRC, garbage byte, truncated datagram, unknown id
+and per-(sysid, compid) sequence gap, and calls the subscribers.
 
 Errors::
 
