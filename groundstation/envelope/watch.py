@@ -102,7 +102,6 @@ class EnvelopeWatch:
 
     # -- rules --------------------------------------------------------------------------
     def _evaluate(self, now_s: float, *, strict: bool) -> EnvelopeStatus:
-        r = self.rules
         alerts: list[Alert] = []
         margins: dict[str, float] = {}
         ttl: dict[str, float | None] = {}

@@ -12,7 +12,7 @@ import rerun as rr
 
 from telemetry.channels import ChannelMap
 from telemetry.link import open_link
-from telemetry.mavlink import mavlink, new_codec
+from telemetry.mavlink import mavlink
 from telemetry.reading import Recording
 from telemetry.replay import replay_recording
 from telemetry.rerun_view import RerunMode, RerunModeError, RerunView, parse_rerun_mode
