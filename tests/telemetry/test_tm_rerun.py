@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -12,13 +14,15 @@ import rerun as rr
 
 from telemetry.channels import ChannelMap
 from telemetry.link import open_link
-from telemetry.mavlink import mavlink
+from telemetry.link_api import ReceivedMessage
+from telemetry.mavlink import mavlink, new_codec
 from telemetry.reading import Recording
+from telemetry.recorder import McapRecorder
 from telemetry.replay import replay_recording
 from telemetry.rerun_view import RerunMode, RerunModeError, RerunView, parse_rerun_mode
 from telemetry.stream import EngineeringStream
 from telemetry.synthetic import ManoeuvreWindow, write_synthetic_flight
-from tm_traffic import Vehicle, attitude
+from tm_traffic import Vehicle, attitude, fhp_message
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -142,3 +146,36 @@ def test_serve_binds_loopback_only(tmp_path):
         view.add_samples(time.time_ns(), {"fhp.v_tas": 10.0})
     finally:
         view.close()
+
+
+def test_rerun_mcap_convert_decodes_the_recording_field_by_field(tmp_path):
+    # The requirement on the encoding: not opaque blobs in Rerun, but one typed field
+    # per MAVLink field and per engineering channel.
+    path = tmp_path / "flight.mcap"
+    rec = McapRecorder(path, channel_map=ChannelMap.protocol_default())
+    codec, dec = new_codec(1, 1), new_codec(2, 2)
+    for i in range(20):
+        for msg in (attitude(10 * i, roll=0.25), fhp_message(10_000 * i, 11.5)):
+            frame = bytes(msg.pack(codec))
+            rec.record(ReceivedMessage(dec.parse_buffer(frame)[0], 1_700_000_000_000_000_000 + i * 10_000_000, frame, i * 10_000_000))
+    rec.close()
+    rerun_cli = Path(sys.executable).with_name("rerun")
+    out = tmp_path / "flight.rrd"
+    result = subprocess.run([str(rerun_cli), "mcap", "convert", str(path), "-o", str(out), "-d", "protobuf", "--disable-raw-fallback"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    rows: dict[str, list[dict]] = {}
+    for chunk in rr.chunk.RrdReader(out).stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if name.endswith(":message"):
+                rows.setdefault(chunk.entity_path, []).extend(v[0] for v in batch.column(name).to_pylist())
+    attitude_rows = rows["/mavlink/ATTITUDE"]
+    assert len(attitude_rows) == 20
+    assert sorted(r["time_boot_ms"] for r in attitude_rows) == [10 * i for i in range(20)]
+    assert {r["roll"] for r in attitude_rows} == {0.25} and {r["mav_sysid"] for r in attitude_rows} == {1}
+    fhp_rows = rows["/eng/FHP"]
+    assert len(fhp_rows) == 20 and {r["v_tas"] for r in fhp_rows} == {11.5}
+    assert sorted(r["vehicle_time_ns"] for r in fhp_rows) == [i * 10_000_000 for i in range(20)]
