@@ -97,6 +97,24 @@ class AuditLog:
         action: str | None = None,
     ) -> list[AuditRow]:
         """Newest entries first, filtered; ``action`` matches a prefix (``run.`` → all run actions)."""
+        return [AuditRow.from_row(r) for r in self._rows(limit=limit, before_id=before_id, actor=actor, action=action)]
+
+    def page_json(self, **filters: Any) -> bytes:
+        """:meth:`list` as the API's JSON array, made straight from the rows (each ``detail`` as stored).
+
+        A 1000-entry page costs a fraction of decoding every entry and encoding it again.
+        """
+        parts = []
+        dumps = json.dumps
+        for r in self._rows(**filters):
+            head = dumps({"id": r["id"], "at": r["at"], "actor": r["actor"], "role": r["role"], "action": r["action"],
+                          "target": r["target"], "result": r["result"], "actor_id": r["actor_id"]},
+                         separators=(",", ":"))
+            parts.append(head[:-1] + ',"detail":' + (r["detail_json"] or "{}") + "}")
+        return ("[" + ",".join(parts) + "]").encode()
+
+    def _rows(self, *, limit: int = 100, before_id: int | None = None, actor: str | None = None,
+              action: str | None = None) -> list[Any]:
         sql = "SELECT * FROM audit WHERE 1=1"
         params: list[Any] = []
         if before_id is not None:
@@ -110,4 +128,4 @@ class AuditLog:
             params.append(action.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%")
         sql += " ORDER BY id DESC LIMIT ?"
         params.append(limit)
-        return [AuditRow.from_row(r) for r in self._db.query(sql, params)]
+        return self._db.query(sql, params)

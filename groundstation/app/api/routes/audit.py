@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
@@ -22,7 +20,6 @@ async def list_audit(services: ServicesDep, _: Viewer,
                actor: Annotated[str | None, Query(max_length=64)] = None,
                action: Annotated[str | None, Query(max_length=64)] = None) -> Any:
     def page() -> bytes:  # query and encoding in a thread: a 1000-entry page never holds the event loop
-        rows = services.audit.list(limit=limit, before_id=before_id, actor=actor, action=action)
-        return json.dumps([dataclasses.asdict(r) for r in rows], separators=(",", ":"), default=str).encode()
+        return services.audit.page_json(limit=limit, before_id=before_id, actor=actor, action=action)
 
     return Response(content=await read_in_thread(page), media_type="application/json")
