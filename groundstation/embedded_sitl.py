@@ -34,10 +34,13 @@ class SitlProcess:
         Light Dryden turbulence (default calm air).
     start_timeout_s : float
         How long to wait for the child's address line, s.
+    signing_key_file : path, optional
+        The vehicle starts with this MAVLink 2 signing key set up (as one whose key is in
+        storage); only the path is passed to the child.
     """
 
     def __init__(self, *, speedup: float = 1.0, seed: int = 0, turbulence: bool = False,
-                 start_timeout_s: float = 60.0) -> None:
+                 start_timeout_s: float = 60.0, signing_key_file: str | os.PathLike | None = None) -> None:
         from groundstation.safety.process import IGNORE_SIGINT_THEN_RUN
 
         args = [sys.executable, "-c", IGNORE_SIGINT_THEN_RUN.format(module="groundstation.embedded_sitl"),
@@ -45,6 +48,8 @@ class SitlProcess:
                 "--seed", str(int(seed))]
         if turbulence:
             args.append("--turbulence")
+        if signing_key_file is not None:
+            args += ["--signing-key-file", os.fspath(signing_key_file)]
         root = str(Path(__file__).resolve().parents[1])
         path = os.environ.get("PYTHONPATH", "")
         env = dict(os.environ, MAVLINK20="1", PYTHONPATH=root + (os.pathsep + path if path else ""))
@@ -86,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--speedup", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--turbulence", action="store_true")
+    parser.add_argument("--signing-key-file", default=None)
     args = parser.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group; the service ends us
     stop = threading.Event()
@@ -96,8 +102,13 @@ def main(argv: list[str] | None = None) -> int:
     from sim_bridge.autopilot.runner import SitlVehicle
     from sim_bridge.model import FlexibleHapSim
 
+    signing_key = None
+    if args.signing_key_file is not None:
+        from protocol.signing import load_key_file
+
+        signing_key = load_key_file(args.signing_key_file)
     vehicle = SitlVehicle(FlexibleHapSim(dt_s=0.01, seed=args.seed, turbulence=args.turbulence),
-                          "udpin:127.0.0.1:0", speedup=args.speedup)
+                          "udpin:127.0.0.1:0", speedup=args.speedup, signing_key=signing_key)
     vehicle.start()
     host, port = vehicle.local_address
     sys.stdout.write(f"SITL {host} {port}\n")

@@ -61,6 +61,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--vehicle-id", type=_vehicle_id, default=None, metavar="SYSID/COMPID",
                        help="the vehicle's MAVLink system/component id (e.g. 1/1); default: pinned from its first "
                             "heartbeat. Everybody else is counted and ignored")
+    serve.add_argument("--signing-key-file", type=Path, default=None, metavar="FILE",
+                       help="MAVLink 2 signing key (hapgs signing keygen / setup): sign everything sent to the "
+                            "vehicle, refuse unsigned vehicle traffic; the embedded SITL starts with the same key")
     serve.set_defaults(handler=_serve)
 
     token = subparsers.add_parser("token", help="manage API bearer tokens")
@@ -156,10 +159,16 @@ def _serve(args: argparse.Namespace) -> int:
 
         parse_connection(mavlink)  # refuse a bad connection string with one line, before anything starts
     vehicle_id = args.vehicle_id or (None, None)
+    signing_key_file = None
+    if args.signing_key_file is not None:
+        from groundstation.cli.signing import key_outside_repositories
+
+        signing_key_file = key_outside_repositories(args.signing_key_file)
     settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin),
                         envelope_rules_path=args.envelope_rules, vehicle_system_id=vehicle_id[0],
-                        vehicle_component_id=vehicle_id[1])
+                        vehicle_component_id=vehicle_id[1], signing_key_file=signing_key_file)
     settings.envelope_rules()  # refuse a bad rules file with one line, before anything starts
+    settings.signing_key()  # and a bad signing key file
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     for name in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(name).addFilter(RedactTokens())

@@ -21,6 +21,9 @@ class SafetyConfig:
     link_options : mapping
         Extra keyword arguments forwarded unchanged to ``open_link(connection, heartbeat=True,
         **link_options)`` — the place for link-level options such as MAVLink 2 signing.
+    signing_key_file : str or None
+        MAVLink 2 signing key file: the link signs what it sends and refuses unsigned or wrongly
+        signed vehicle traffic. The path travels, never the key; the safety process reads it.
     system_id, component_id : int or None
         The vehicle's MAVLink ids; ``None`` pins them from the first autopilot heartbeat.
     rules : mapping
@@ -42,6 +45,7 @@ class SafetyConfig:
 
     connection: str
     link_options: Mapping[str, Any] = field(default_factory=dict)
+    signing_key_file: str | None = None
     system_id: int | None = None
     component_id: int | None = None
     rules: Mapping[str, float] = field(default_factory=dict)

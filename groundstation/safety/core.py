@@ -76,8 +76,16 @@ class SafetyCore:
         if link is None:
             from telemetry.link import open_link
 
-            link = open_link(config.connection, heartbeat=True, **dict(config.link_options))
+            options = dict(config.link_options)
+            if config.signing_key_file is not None:
+                from protocol.signing import load_key_file
+
+                options["signing_key"] = load_key_file(config.signing_key_file)
+            link = open_link(config.connection, heartbeat=True, **options)
         self.link = link
+        self._rejected_seen: set[tuple[tuple[int, int], str]] = set()
+        if hasattr(link, "subscribe_rejected"):
+            link.subscribe_rejected(self._on_signature_rejected)
         self.identity = VehicleIdentity(config.system_id, config.component_id, on_pinned=self._on_pinned,
                                         on_foreign=self._on_foreign)
         self._unsubscribe_identity = self.identity.attach(link)  # the first subscriber: sorts every message
@@ -316,6 +324,14 @@ class SafetyCore:
         if self.config.read_channel_map:
             self._fetch_channel_map_later()
 
+    def _on_signature_rejected(self, source: tuple[int, int], verdict: str) -> None:
+        # counted by the link for every frame; raised once per sender and verdict, never acted on
+        key = (tuple(source), verdict)
+        if key in self._rejected_seen or len(self._rejected_seen) >= 256:
+            return
+        self._rejected_seen.add(key)
+        self._emit(("signature", [int(source[0]), int(source[1])], str(verdict)))
+
     def _on_foreign(self, sender: ForeignSender) -> None:
         self._emit(("foreign", sender.to_dict()))
 
@@ -443,6 +459,12 @@ class SafetyCore:
                 "recorder": rec, "channel_map": self.channel_map is not None,
                 "link": None if link_stats is None else {"packets": link_stats.packets, "sent": link_stats.sent,
                                                          "seq_lost": link_stats.seq_lost,
+                                                         "dropped": link_stats.dropped,
+                                                         "malformed": link_stats.malformed + link_stats.bad_crc,
+                                                         "signing": self.link.signing is not None
+                                                         if hasattr(self.link, "signing") else False,
+                                                         "signed_ok": link_stats.signed_ok,
+                                                         "signature_rejected": link_stats.signature_rejected,
                                                          "failure": None if failure is None else str(failure)}}
 
     def close(self) -> None:

@@ -136,7 +136,7 @@ class SafetyProcess:
     config : SafetyConfig
         How the safety process connects (sent to every generation).
     on_event : callable(tuple), optional
-        Vehicle events (``player``, ``envelope_abort``, ``alert``, ``foreign``, ``pinned``,
+        Vehicle events (``player``, ``envelope_abort``, ``alert``, ``foreign``, ``signature``, ``pinned``,
         ``recorder``, ``audit``, ``log``), called on the reader thread (must only queue).
     on_down : callable(reason: str), optional
         The safety process died or stalled (called before the restart, on the supervisor thread).

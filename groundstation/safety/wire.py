@@ -34,6 +34,8 @@ it. Only plain values travel (str, int, float, bool, None, bytes, lists, dicts).
 ``("envelope_abort", status)``                     the envelope watch aborted (already sent)
 ``("alert", alert)``                               a new envelope alert (``Alert.to_dict()``)
 ``("foreign", sender)``                            a new foreign sender (``ForeignSender.to_dict()``)
+``("signature", source, verdict)``                 a sender's frames refused for their signature (once
+                                                   per sender and verdict: ``unsigned``, ...)
 ``("pinned", system_id, component_id)``            the vehicle identity was pinned from its heartbeat
 ``("recorder", error)``                            the flight recorder failed (disk, or its process died)
 ``("audit", actor, event, fields)``                a vehicle command event for the audit log

@@ -5,19 +5,27 @@ control-loop period per :meth:`VehicleCore.step`, and collects the frames to sen
 (:meth:`VehicleCore.take_output`). It never touches a socket or a clock: the transports and
 the runner (``sim_bridge.autopilot.runner``) do, so the same code runs in real time and in
 lockstep. Bad input is counted in :attr:`VehicleCore.counters` and skipped, never raised.
+
+Who gets what: telemetry, player state and events go to every peer; an answer meant for one
+peer (COMMAND_ACK and a refusal's STATUSTEXT, FTP replies, PARAM_VALUE answering a request,
+TIMESYNC answers, a message sent on REQUEST_MESSAGE) goes only to the peer whose request it
+answers (:meth:`VehicleCore.reply`). The echo of a PARAM_SET goes to everybody, as ArduPilot
+does, so every ground station sees the new value.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from protocol.ftp import FtpPayload
 from protocol.mavlink import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, mavlink, new_codec
 from protocol.player import CHANNEL_MAP_PATH, AbortReason, PlayerState
+from protocol.signing import BAD_SIGNATURE, OK, UNSIGNED, UNSIGNED_ALLOWED, MessageSigning
 from sim_bridge.api import AircraftState, Simulator, SurfaceCommand
 from sim_bridge.autopilot.commands import CommandHandler
 from sim_bridge.autopilot.framing import pack_frame
@@ -27,7 +35,7 @@ from sim_bridge.autopilot.params import ParameterError, ParameterTable
 from sim_bridge.autopilot.player import Player
 from sim_bridge.autopilot.vfs import VirtualFilesystem
 
-__all__ = ["VehicleCore", "DEFAULT_RATES_HZ"]
+__all__ = ["VehicleCore", "Outgoing", "DEFAULT_RATES_HZ"]
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +53,18 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 100.0,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: 10.0,
 }
-_MAX_PEERS = 64
+_MAX_PEERS = 64  # per-sender parsers kept (UDP peers are bounded far below by the transport)
+_REFUSAL_COUNTER = {UNSIGNED: "rx_unsigned_refused", BAD_SIGNATURE: "rx_bad_signature",
+                    "replay": "rx_signature_replay", "stale": "rx_signature_replay"}
+_MAGICS = (0xFD, 0xFE)  # MAVLink 2, MAVLink 1 (refused unless allowed, but counted as such)
 _STATUS_SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "warning": mavlink.MAV_SEVERITY_WARNING}
+
+
+class Outgoing(NamedTuple):
+    """One frame to send: to ``peer`` only, or to every peer when ``peer`` is ``None``."""
+
+    peer: object
+    frame: bytes
 
 
 def _rx_error_kind(reason: str) -> str:
@@ -72,20 +90,39 @@ class VehicleCore:
         runner passes a wall clock so ``--speedup`` does not shorten the timeout.
     system_id, component_id : int
         Our MAVLink ids.
+    allow_mavlink1 : bool
+        Act on MAVLink 1 frames too. By default they are refused and counted
+        (``rx_mavlink1``): the contract is MAVLink 2 only (docs/protocol.md).
+    signing_key : bytes, optional
+        A MAVLink 2 signing key the vehicle already holds (ArduPilot keeps its key in storage);
+        SETUP_SIGNING sets, replaces or (all zeros) removes it at run time. While a key is set,
+        everything the vehicle sends is signed and every frame that is not signed with the key
+        (but RADIO_STATUS) is refused and counted: ``rx_unsigned_refused``,
+        ``rx_bad_signature``, ``rx_signature_replay``.
+    signing_clock_ns : callable
+        UTC nanoseconds for signing timestamps (default ``time.time_ns``).
 
     Attributes
     ----------
     counters : collections.Counter
         ``rx_frames``, ``rx_garbage``, ``rx_bad_crc``, ``rx_bad_frame``, ``rx_unknown_id``,
-        ``rx_other_target``, ``tx_frames``, ``gcs_heartbeats``.
+        ``rx_other_target``, ``rx_peer_refused`` (valid frames from a sender the peer table
+        had no room for), ``rx_mavlink1`` (MAVLink 1 frames refused), ``tx_frames``,
+        ``gcs_heartbeats``.
     """
 
     def __init__(self, sim: Simulator, *, recovery: Callable[[AircraftState], SurfaceCommand] | None = None,
                  link_clock_s: Callable[[], float] | None = None, system_id: int = VEHICLE_SYSTEM_ID,
-                 component_id: int = VEHICLE_COMPONENT_ID) -> None:
+                 component_id: int = VEHICLE_COMPONENT_ID, allow_mavlink1: bool = False,
+                 signing_key: bytes | None = None, signing_clock_ns: Callable[[], int] | None = None) -> None:
         self.sim = sim
         self.dt_s = float(sim.dt_s)
         self.system_id, self.component_id = system_id, component_id
+        self.allow_mavlink1 = allow_mavlink1
+        self._signing_clock_ns = signing_clock_ns or time.time_ns
+        self.signing: MessageSigning | None = None
+        if signing_key is not None:
+            self.signing = MessageSigning(signing_key, clock_ns=self._signing_clock_ns)
         self.aircraft = sim.reset()
         self.params = ParameterTable()
         self.vfs = VirtualFilesystem()
@@ -104,7 +141,9 @@ class VehicleCore:
         self._last_gcs_heartbeat_s: float | None = None
         self._codec = new_codec(system_id, component_id)
         self._parsers: dict[object, Any] = {}
-        self._out: list[bytes] = []
+        self._scratch = new_codec(system_id, component_id)  # for datagrams of senders not yet peers
+        self._out: list[Outgoing] = []
+        self._requester: object = None  # the peer whose message is being handled
         self._interval_us: dict[int, int] = {k: int(round(1e6 / v)) for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due_us: dict[int, int] = dict.fromkeys(self._interval_us, 0)
         self._last_player_report: tuple[int, int] | None = None
@@ -126,50 +165,113 @@ class VehicleCore:
         return self.tick * self.dt_s
 
     # -- output ---------------------------------------------------------------------------
-    def send(self, msg: Any) -> None:
-        """Pack ``msg`` with our ids and queue it for the transports."""
+    def send(self, msg: Any, *, to: object = None) -> None:
+        """Pack ``msg`` with our ids and queue it for the transports (``to``: one peer only)."""
         frame = pack_frame(msg, self._codec)
         self._codec.seq = (self._codec.seq + 1) % 256
-        self._out.append(frame)
+        if self.signing is not None:
+            frame = self.signing.sign(frame)
+        self._out.append(Outgoing(to, frame))
         self.counters["tx_frames"] += 1
 
-    def take_output(self) -> list[bytes]:
-        """Frames queued since the last call (one MAVLink frame per item)."""
+    @property
+    def requester(self) -> object:
+        """The peer whose message is being handled now (``None`` outside a handler)."""
+        return self._requester
+
+    def reply(self, msg: Any) -> None:
+        """Send ``msg`` to the peer whose request is being handled only (everybody outside a handler)."""
+        self.send(msg, to=self._requester)
+
+    def take_output(self) -> list[Outgoing]:
+        """Frames queued since the last call, each an :class:`Outgoing` (one MAVLink frame)."""
         out, self._out = self._out, []
         return out
 
-    def status_text(self, text: str, *, severity: str = "info") -> None:
-        """Send STATUSTEXT ``HPG: <text>`` (≤ 50 chars; longer texts are cut)."""
+    def status_text(self, text: str, *, severity: str = "info", reply: bool = False) -> None:
+        """Send STATUSTEXT ``HPG: <text>`` (≤ 50 chars; longer texts are cut).
+
+        ``reply``: only to the requester (a refusal is an answer, not news for everybody).
+        """
         line = f"HPG: {text}"
         log.info(line) if severity == "info" else log.warning(line)
-        self.send(mavlink.MAVLink_statustext_message(_STATUS_SEVERITY[severity], line[:50].encode("utf-8", "replace")))
+        msg = mavlink.MAVLink_statustext_message(_STATUS_SEVERITY[severity], line[:50].encode("utf-8", "replace"))
+        self.send(msg, to=self._requester if reply else None)
 
     # -- input ----------------------------------------------------------------------------
-    def receive(self, data: bytes, *, peer: object = None) -> None:
-        """Consume bytes that arrived from ``peer`` (one parser per peer keeps streams apart)."""
+    def receive(self, data: bytes, *, peer: object = None, admit: Callable[[object], bool] | None = None) -> None:
+        """Consume bytes that arrived from ``peer`` (one parser per peer keeps streams apart).
+
+        ``admit`` (UDP): called with ``peer`` for every datagram that holds valid MAVLink,
+        before anything in it is acted on; when it refuses (the peer table is full), the
+        datagram is dropped (``rx_peer_refused``). A sender that is not a peer yet is parsed
+        datagram by datagram with a shared parser, and a datagram from it that does not start
+        like a frame is garbage at once: strangers cost no per-sender state and little time.
+        """
         parser = self._parsers.get(peer)
-        if parser is None:
-            if len(self._parsers) >= _MAX_PEERS:
-                self._parsers.pop(next(iter(self._parsers)))  # forget the oldest stream
-            parser = self._parsers[peer] = new_codec(self.system_id, self.component_id)
+        stranger = parser is None and admit is not None
+        if stranger:
+            if not data or data[0] not in _MAGICS:
+                self.counters["rx_garbage"] += 1
+                return
+            parser = self._scratch
+            _reset_parser(parser)
+        elif parser is None:
+            parser = self._new_parser(peer)
         try:
             messages = parser.parse_buffer(data) or []
         except Exception as exc:  # noqa: BLE001 - a parser bug must not take the vehicle down
             self.counters["rx_bad_frame"] += 1
             log.warning("MAVLink parse failure from %s: %s", peer, exc)
-            parser.buf, parser.buf_index = bytearray(), 0
+            _reset_parser(parser)
             return
-        for msg in messages:
-            self._dispatch(msg)
+        valid = [m for m in messages if self._valid(m)]
+        if admit is not None and valid:
+            if not admit(peer):
+                self.counters["rx_peer_refused"] += len(valid)
+                return
+            if stranger:
+                self._new_parser(peer)
+        self._requester = peer
+        try:
+            for msg in valid:
+                self._dispatch(msg)
+        finally:
+            self._requester = None
 
-    def _dispatch(self, msg: Any) -> None:
+    def forget_peer(self, peer: object) -> None:
+        """``peer`` has gone (expired, replaced, disconnected): drop what we kept for it."""
+        self._parsers.pop(peer, None)
+        self.ftp.forget(peer)
+
+    def _new_parser(self, peer: object) -> Any:
+        if len(self._parsers) >= _MAX_PEERS:
+            self._parsers.pop(next(iter(self._parsers)))  # forget the oldest stream
+        parser = self._parsers[peer] = new_codec(self.system_id, self.component_id)
+        return parser
+
+    def _valid(self, msg: Any) -> bool:
+        """Count a bad frame and return False; True for a frame worth acting on."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.counters[_rx_error_kind(str(getattr(msg, "reason", "")))] += 1
-            return
+            return False
         if kind.startswith("UNKNOWN_"):
             self.counters["rx_unknown_id"] += 1
-            return
+            return False
+        if msg._msgbuf[0] == 0xFE and not self.allow_mavlink1:
+            self.counters["rx_mavlink1"] += 1  # the contract is MAVLink 2 only
+            return False
+        signing = self.signing
+        if signing is not None:
+            verdict = signing.check(msg._msgbuf)
+            if verdict != OK and not (verdict == UNSIGNED and msg.get_msgId() in UNSIGNED_ALLOWED):
+                self.counters[_REFUSAL_COUNTER[verdict]] += 1
+                return False
+        return True
+
+    def _dispatch(self, msg: Any) -> None:
+        kind = msg.get_type()
         self.counters["rx_frames"] += 1
         if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
             return  # our own echo
@@ -199,40 +301,61 @@ class VehicleCore:
         except ValueError:
             self.counters["rx_bad_frame"] += 1
             return
-        for reply in self.ftp.handle(request, client=(msg.get_srcSystem(), msg.get_srcComponent())):
-            self.send(mavlink.MAVLink_file_transfer_protocol_message(
+        sender = (self._requester, msg.get_srcSystem(), msg.get_srcComponent())
+        for reply in self.ftp.handle(request, client=sender, peer=self._requester):
+            self.reply(mavlink.MAVLink_file_transfer_protocol_message(
                 0, msg.get_srcSystem(), msg.get_srcComponent(), reply.pack()))
+
+    def _on_setup_signing(self, msg: Any) -> None:
+        """SETUP_SIGNING, as ArduPilot handles it: the new key at once (all zeros: signing off).
+
+        Once a key is set, only a frame signed with it gets here (unsigned ones were refused),
+        so nobody without the key can replace or remove it.
+        """
+        key = bytes(int(b) & 0xFF for b in msg.secret_key)
+        if not any(key) and msg.initial_timestamp == 0:
+            self.signing = None
+            self.counters["signing_removed"] += 1
+            self.status_text("signing off")
+            return
+        self.signing = MessageSigning(key, clock_ns=self._signing_clock_ns, initial_timestamp=int(msg.initial_timestamp))
+        self.counters["signing_setups"] += 1
+        log.info("MAVLink 2 signing on (key %s)", self.signing.fingerprint)
+        self.status_text(f"signing on, key {self.signing.fingerprint[7:19]}")
 
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
-            self.send(mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+            self.reply(mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
 
-    def _param_value(self, name: str) -> None:
-        self.send(mavlink.MAVLink_param_value_message(
+    def _param_value(self, name: str, *, reply: bool) -> None:
+        msg = mavlink.MAVLink_param_value_message(
             name.encode("ascii"), self.params[name], mavlink.MAV_PARAM_TYPE_REAL32, len(self.params),
-            self.params.index(name)))
+            self.params.index(name))
+        self.send(msg, to=self._requester if reply else None)
 
     def _on_param_request_list(self, msg: Any) -> None:
         for name in self.params:
-            self._param_value(name)
+            self._param_value(name, reply=True)
 
     def _on_param_request_read(self, msg: Any) -> None:
         try:
             name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else self.params.spec(msg.param_id).name
         except (IndexError, ParameterError) as exc:
-            self.status_text(f"param read refused: {exc}", severity="warning")
+            self.status_text(f"param read refused: {exc}", severity="warning", reply=True)
             return
-        self._param_value(name)
+        self._param_value(name, reply=True)
 
     def _on_param_set(self, msg: Any) -> None:
         name = str(msg.param_id)
         try:
             self.params.set(name, float(msg.param_value))
         except ParameterError as exc:
-            self.status_text(str(exc), severity="warning")
+            self.status_text(str(exc), severity="warning", reply=True)
             if name not in self.params:
                 return
-        self._param_value(name)
+            self._param_value(name, reply=True)  # refused: the unchanged value, for the one who asked
+            return
+        self._param_value(name, reply=False)  # changed: everybody sees the new value
 
     def _on_command_long(self, msg: Any) -> None:
         self.commands.handle(msg, (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7))
@@ -244,6 +367,7 @@ class VehicleCore:
         "HEARTBEAT": _on_heartbeat,
         "FILE_TRANSFER_PROTOCOL": _on_ftp,
         "TIMESYNC": _on_timesync,
+        "SETUP_SIGNING": _on_setup_signing,
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
@@ -274,39 +398,40 @@ class VehicleCore:
         return message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION or message_id in DEFAULT_RATES_HZ
 
     def emit(self, message_id: int) -> bool:
-        """Send one instance of ``message_id`` now (REQUEST_MESSAGE); False if not available."""
+        """Send one instance of ``message_id`` now to the requester (REQUEST_MESSAGE); False if not available."""
         if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.send(self.commands.autopilot_version())
+            self.reply(self.commands.autopilot_version())
             return True
         if message_id not in DEFAULT_RATES_HZ:
             return False
-        self._emit_stream(message_id, self.sim.sensors())
+        self._emit_stream(message_id, self.sim.sensors(), to=self._requester)
         return True
 
-    def _emit_stream(self, message_id: int, sensors: Any) -> None:
+    def _emit_stream(self, message_id: int, sensors: Any, *, to: object = None) -> None:
         s, b = self.aircraft, self.builder
+        send = self.send
         if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            self.send(self.heartbeat())
+            send(self.heartbeat(), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             bad = sum(self.counters[k] for k in ("rx_garbage", "rx_bad_crc", "rx_bad_frame", "rx_unknown_id"))
-            self.send(b.sys_status(bad))
+            send(b.sys_status(bad), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            self.send(b.attitude(s, sensors))
+            send(b.attitude(s, sensors), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            self.send(b.global_position(s))
+            send(b.global_position(s), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
-            self.send(b.vfr_hud(s, sensors))
+            send(b.vfr_hud(s, sensors), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
-            self.send(b.highres_imu(s, sensors))
+            send(b.highres_imu(s, sensors), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE:
-            self.send(b.scaled_pressure(s, sensors))
+            send(b.scaled_pressure(s, sensors), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            self.send(b.servo_output(s, self.surface_limits_deg()))
+            send(b.servo_output(s, self.surface_limits_deg()), to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
             for msg in b.debug_arrays(s, sensors, self.command):
-                self.send(msg)
+                send(msg, to=to)
         elif message_id == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT:
-            self._player_report()
+            self._player_report(to=to)
 
     def heartbeat(self) -> Any:
         """Our HEARTBEAT (fixed wing, custom_mode = flight mode)."""
@@ -315,12 +440,13 @@ class VehicleCore:
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, base,
                                                  int(self.player.mode), mavlink.MAV_STATE_ACTIVE, 3)
 
-    def _player_report(self) -> None:
+    def _player_report(self, *, to: object = None) -> None:
         p, s, b = self.player, self.aircraft, self.builder
         for name, value in (("PLY_STATE", int(p.state)), ("PLY_IDX", p.index), ("PLY_CRC", p.table_crc),
                             ("PLY_ABRT", int(p.abort_reason))):
-            self.send(b.named_int(s, name, value))
-        self._last_player_report = (int(p.state), int(p.mode))
+            self.send(b.named_int(s, name, value), to=to)
+        if to is None:
+            self._last_player_report = (int(p.state), int(p.mode))
 
     def surface_limits_deg(self) -> tuple[float, float, float]:
         """Position limits about trim (stabiliser, aileron, rudder), degrees."""
@@ -388,6 +514,12 @@ class VehicleCore:
             if sensors is None:
                 sensors = self.sim.sensors()
             self._emit_stream(message_id, sensors)
+
+
+def _reset_parser(codec: Any) -> None:
+    codec.buf, codec.buf_index = bytearray(), 0
+    codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+    codec.have_prefix_error = False
 
 
 def _default_recovery(sim: Simulator) -> Any:

@@ -91,3 +91,39 @@ def test_a_configured_identity_is_not_pinned_by_a_first_heartbeat(tmp_path, toke
         health = api.get("/health").json()
         assert health["vehicle"]["identity"] == {"system_id": 7, "component_id": 1, "source": "configured"}
         assert health["vehicle_link"] is False and health["vehicle"]["state"] == "silent"
+
+
+def test_with_signing_on_an_unsigned_sender_with_the_vehicles_own_ids_changes_nothing(tmp_path, tokens) -> None:
+    """Signing on (``--signing-key-file``): unsigned frames even from the vehicle's own ids (1/1,
+    which the identity check alone would accept) are refused by the link, counted, alerted and
+    audited once, and never end the run."""
+    from protocol.signing import generate_key, write_key_file
+
+    key_file = write_key_file(tmp_path / "signing.key", generate_key())
+    settings = Settings(data_dir=tmp_path / "data", vehicle_mode="embedded", signing_key_file=key_file)
+    with TestClient(create_app(settings)) as client:
+        api = Api(client, tokens)
+        vehicle = client.app.state.services.vehicle
+        assert vehicle.wait_link(timeout_s=30.0)
+        api.post("/flights", json={"name": "FT-unsigned"})
+        run_id = api.post("/runs", json={"manoeuvre_id": "rud-doublet-long-left"}).json()["id"]
+        assert api.post(f"/runs/{run_id}/upload").json()["state"] == "verified"
+        assert api.post(f"/runs/{run_id}/arm").json()["state"] == "armed"
+        started = api.post(f"/runs/{run_id}/start")
+        assert started.status_code == 200 and started.json()["state"] == "running", started.text
+        link_port = tuple(vehicle.safety.info["local_address"])
+        send_as(link_port, 1, 1, *forged())  # unsigned, as the vehicle
+        link = wait_for(lambda: (api.get("/health").json()["vehicle"]["link"] or {})
+                        if (api.get("/health").json()["vehicle"]["link"] or {}).get("signature_rejected", 0) >= 3
+                        else None, what="the unsigned frames counted")
+        assert link["signing"] is True and link["signed_ok"] > 0
+        entries = wait_for(lambda: api.get("/audit", params={"action": "link.signature_rejected"}).json() or None,
+                           what="the refusal audited")
+        assert len(entries) == 1 and entries[0]["detail"]["verdict"] == "unsigned"
+        assert entries[0]["detail"]["system_id"] == 1 and entries[0]["result"] == "ignored"
+        status = vehicle.status
+        assert status["monitor_armed"] is True and status["player_state"] == "RUNNING"
+        assert api.get(f"/runs/{run_id}").json()["state"] == "running"
+        assert api.get("/health").json()["vehicle"]["foreign_messages"] == 0  # refused before the identity check
+        final = wait_state(api, run_id, {"completed", "aborted", "failed"}, timeout_s=40)
+        assert final["state"] == "completed", final

@@ -59,6 +59,10 @@ class Settings:
         Free space the pre-start check keeps on top of what the run's recording needs, B.
     recording_rate_bytes_s : float
         Recording rate assumed by the pre-start disk check until the recorder has measured one, B/s.
+    signing_key_file : Path or None
+        MAVLink 2 signing key file (``hapgs signing keygen``); set, the vehicle link signs what
+        it sends and refuses unsigned vehicle traffic. The key is read when the link opens and
+        never stored anywhere else.
     """
 
     data_dir: Path = Path("hapgs-data")
@@ -77,6 +81,15 @@ class Settings:
     heavy_queue: int = 8
     disk_reserve_bytes: int = 64 * 1024 * 1024
     recording_rate_bytes_s: float = 250_000.0
+    signing_key_file: Path | None = None
+
+    def signing_key(self) -> bytes | None:
+        """The signing key from ``signing_key_file`` (``SigningKeyError`` names a bad file), or None."""
+        if self.signing_key_file is None:
+            return None
+        from protocol.signing import load_key_file
+
+        return load_key_file(self.signing_key_file)
 
     def envelope_rules(self):  # -> groundstation.envelope.EnvelopeRules
         """The envelope rules: the file's values over the defaults (``EnvelopeRuleError`` names a bad one)."""
@@ -123,4 +136,5 @@ def get_settings() -> Settings:
         vehicle_mode=mode,
         mavlink=mavlink,
         cors_origins=origins,
+        signing_key_file=Path(os.environ["HAPGS_SIGNING_KEY_FILE"]) if os.environ.get("HAPGS_SIGNING_KEY_FILE") else None,
     )

@@ -88,6 +88,7 @@ class FlightControl:
         """Start the vehicle side as the settings say; returns at once (it connects in the background)."""
         if settings.vehicle_mode == "connect" and not settings.mavlink:
             raise ValueError("vehicle_mode 'connect' needs a mavlink connection string")
+        settings.signing_key()  # a bad key file is refused here, not in the background
         control = cls(settings)
         control.launch()
         return control
@@ -105,12 +106,14 @@ class FlightControl:
             if connection is None and settings.vehicle_mode == "embedded":
                 from groundstation.embedded_sitl import SitlProcess
 
-                self.sitl = SitlProcess(speedup=settings.sitl_speed)
+                self.sitl = SitlProcess(speedup=settings.sitl_speed, signing_key_file=settings.signing_key_file)
                 host, port = self.sitl.local_address
                 connection = f"udpout:{host}:{port}"
             elif connection is None:
                 connection = settings.mavlink
+            key_file = None if settings.signing_key_file is None else str(settings.signing_key_file)
             config = SafetyConfig(connection=connection, link_options=dict(settings.link_options),
+                                  signing_key_file=key_file,
                                   system_id=settings.vehicle_system_id, component_id=settings.vehicle_component_id,
                                   rules=self.rules.to_dict(), abort_timeout_s=settings.abort_timeout_s,
                                   ordinary_nice=self._ordinary_nice)
@@ -186,6 +189,7 @@ class FlightControl:
             "heartbeat_age_s": (status or {}).get("heartbeat_age_s"),
             "identity": {k: identity.get(k) for k in ("system_id", "component_id", "source")},
             "foreign_messages": identity.get("foreign_messages", 0),
+            "link": (status or {}).get("link"),
             "foreign_senders": [{k: s[k] for k in ("system_id", "component_id", "messages")}
                                 for s in identity.get("foreign_senders", [])[:8]],
             "error": self.start_error,
@@ -425,6 +429,13 @@ class FlightControl:
             _, actor, event, fields = item
             if self._audit_sink is not None:
                 self._audit_sink.vehicle_callback(actor)(event, **fields)
+        elif kind == "signature":
+            _, (system_id, component_id), verdict = item
+            self._audit("link", "link.signature_rejected", target="vehicle", result="ignored",
+                        system_id=system_id, component_id=component_id, verdict=verdict)
+            self._publish_alert("signature", "warning",
+                                f"MAVLink from {system_id}/{component_id} refused ({verdict}): signing is on; "
+                                f"counted, never acted on", sender=f"{system_id}/{component_id}")
         elif kind == "foreign":
             sender = item[1]
             if sender["system_id"] < 0:
