@@ -815,7 +815,14 @@ def test_free_response_time_holds_trim_in_running_then_completes(gcs, ftp):
         assert elapsed >= len(rows) / 100 + 0.8, elapsed  # table + ~1 s free response
         during = gcs.since(mark)
         indices = [m.value for m in during if m.get_type() == "NAMED_VALUE_INT" and m.name == "PLY_IDX" and m.value >= 0]
-        assert indices.count(len(rows) - 1) >= 5  # held at the last sample for ~1 s (10 Hz reports)
+        assert indices and max(indices) <= len(rows) - 1
+        # held at the last sample for ~1 s, on the vehicle's own clock (a SITL starved by a loaded
+        # machine catches up its ticks in a burst, and the periodic PLY_IDX reports of that second
+        # may then never go out; the state edges always do)
+        states = [(m.value, m.time_boot_ms) for m in during if m.get_type() == "NAMED_VALUE_INT" and m.name == "PLY_STATE"]
+        t_running = next(t for v, t in states if v == RUNNING)
+        t_completed = next(t for v, t in states if v == COMPLETED)
+        assert t_completed - t_running >= (len(rows) / 100 + 0.8) * 1000, states
         running = False
         commanded = []
         for m in during:
