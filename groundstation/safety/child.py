@@ -41,6 +41,14 @@ _QUICK = frozenset({"prestart", "arm_watch", "disarm_watch", "start_recording", 
                     "ping", "status"})
 _MAX_QUEUED_STATUS = 50  # status records waiting for a slow service; more are dropped (the next one follows)
 _URGENT_NICE = -10  # above the service's threads (-5) and the link's UDP pump (-5)
+# The receive path and the abort: real-time (SCHED_FIFO) where permitted, so that a packet is
+# decided on within a wake-up whatever time-shared work the laptop carries (a nice value only
+# weighs the CPU share: at a load of 4 the decision still waited up to 17 ms for its turn).
+# Low in the real-time range (the kernel's own threads sit at 50); these threads sleep on their
+# sockets and pipes, and the kernel's real-time throttling keeps 5 % of every core for others
+# even under a packet flood.
+_REALTIME_PRIORITY = 10
+_REALTIME_THREADS = frozenset({"mavlink-reader", "mavlink-decoder", "safety-abort", "envelope-monitor"})
 
 
 class EventSender:
@@ -168,10 +176,10 @@ def main(abort_fd: int, command_fd: int, event_fd: int) -> int:
         threading.Thread(target=target, name=name, daemon=True).start()
     for thread in threading.enumerate():  # every thread: one left ordinary could hold the interpreter lock
         if thread.native_id is not None:   # while the machine keeps it off the CPU (a priority inversion)
-            _raise_priority(thread.native_id)
+            _raise_priority(thread.native_id, realtime=thread.name in _REALTIME_THREADS)
     pump = getattr(getattr(core.link, "_transport", None), "_pump", None)  # the link's UDP pump process:
     if pump is not None:                                                   # the first step of the receive path
-        _raise_priority(pump.pid)
+        _raise_priority(pump.pid, realtime=True)
     period = 1.0 / config.status_rate_hz
     next_t = time.monotonic()
     while not stop.is_set() and not sender.broken.is_set():
@@ -195,16 +203,26 @@ def main(abort_fd: int, command_fd: int, event_fd: int) -> int:
     return 0
 
 
-def _raise_priority(native_id: int) -> None:
-    """Let this thread preempt ordinary work on a busy machine (nice -10; where permitted).
+def _raise_priority(native_id: int, *, realtime: bool = False) -> str:
+    """Let this thread preempt ordinary work on a busy machine, where permitted; returns how.
 
-    All threads of the safety process run so (threads started later inherit it); the
-    recorder process it starts is started at the ordinary priority (``SafetyConfig.ordinary_nice``).
+    All threads of the safety process run at nice -10 (threads started later inherit it); the
+    receive path and the abort thread (``realtime``) at ``SCHED_FIFO`` priority 10 (the resend
+    thread an abort starts inherits it). The recorder process is started at the ordinary
+    priority (``SafetyConfig.ordinary_nice``). Without the permission (not root, no
+    CAP_SYS_NICE, no ``rtprio`` limit) the ordinary priority it is: ``"ordinary"``.
     """
+    if realtime:
+        try:
+            os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(_REALTIME_PRIORITY))
+            return "realtime"
+        except (OSError, AttributeError):
+            pass
     try:
         os.setpriority(os.PRIO_PROCESS, native_id, _URGENT_NICE)
+        return "nice"
     except (OSError, AttributeError):
-        pass  # not permitted (not root, no CAP_SYS_NICE): the ordinary priority it is
+        return "ordinary"  # not permitted: the ordinary priority it is
 
 
 def _abort_if_flying(core: Any) -> None:

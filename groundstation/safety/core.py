@@ -310,6 +310,7 @@ class SafetyCore:
 
     def _fetch_channel_map_later(self) -> None:
         def fetch() -> None:
+            _time_shared()  # started from the (real-time) receive thread; an FTP download is not urgent
             for _ in range(3):
                 if self._closed or self.channel_map is not None or self._read_channel_map():
                     return
@@ -478,6 +479,15 @@ class SafetyCore:
             self.client.close()
             self._unsubscribe_identity()
             self.link.close()
+
+
+def _time_shared() -> None:
+    """Put the calling thread back on the ordinary time-shared scheduler (it inherited real time)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
 
 
 @contextlib.contextmanager

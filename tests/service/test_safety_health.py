@@ -164,3 +164,36 @@ def test_a_hung_safety_process_is_killed_and_restarted(sitl_service) -> None:
     assert refused_while_down["restarts"] == 1
     assert vehicle.wait_link(timeout_s=20.0)
     assert json.dumps(api.get("/health").json()["vehicle"]["safety_process"]["alive"]) == "true"
+
+
+def _policies(pid: int) -> dict[int, int]:
+    policies = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            policies[int(tid)] = os.sched_getscheduler(int(tid))
+        except OSError:
+            pass  # a thread that just ended
+    return policies
+
+
+def test_the_receive_path_and_the_abort_run_real_time_where_permitted(sitl_service) -> None:
+    """The decoder, abort and watch-timer threads (and the UDP pump) are SCHED_FIFO, the other
+    threads of the safety process time-shared at nice -10; the service itself is never real-time."""
+    try:  # permitted here? (root, CAP_SYS_NICE or an rtprio limit)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        pytest.skip("real-time scheduling is not permitted for this user (the nice levels apply instead)")
+    api, vehicle = sitl_service
+    pid = vehicle.safety.pid
+    policies = wait_for(lambda: _policies(pid) if list(_policies(pid).values()).count(os.SCHED_FIFO) >= 3 else None,
+                        what="three real-time threads in the safety process")
+    main_tid = pid
+    assert policies[main_tid] == os.SCHED_OTHER and os.getpriority(os.PRIO_PROCESS, main_tid) == -10
+    time_shared = [tid for tid, p in policies.items() if p == os.SCHED_OTHER]
+    assert len(time_shared) >= 3  # status, commands, worker, events, heartbeat: not real-time
+    assert os.sched_getparam(next(t for t, p in policies.items() if p == os.SCHED_FIFO)).sched_priority == 10
+    pumps = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    fifo_children = [c for c in pumps if os.sched_getscheduler(c) == os.SCHED_FIFO]
+    assert len(fifo_children) == 1  # the UDP pump; the recorder process keeps the ordinary priority
+    assert os.SCHED_FIFO not in _policies(os.getpid()).values()
