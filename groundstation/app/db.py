@@ -137,6 +137,28 @@ MIGRATIONS: Sequence[str | Callable[[sqlite3.Connection], None]] = (
     """,
     # 3: identities are principals: a person per normalised name, ids beside every actor name
     lambda conn: _migrate_persons(conn),
+    # 4: identification (issue 14): the quick-look verdict of each run, full estimations of a flight
+    """
+    ALTER TABLE runs ADD COLUMN verdict_json TEXT;
+    CREATE TABLE identifications (
+        id INTEGER PRIMARY KEY,
+        flight_id INTEGER NOT NULL REFERENCES flights (id),
+        state TEXT NOT NULL,
+        options_json TEXT NOT NULL,
+        requested_by TEXT NOT NULL,
+        requested_by_id INTEGER REFERENCES persons (id),
+        created_at TEXT NOT NULL,
+        started_at TEXT,
+        finished_at TEXT,
+        interrupted INTEGER NOT NULL DEFAULT 0,
+        error TEXT,
+        result_json TEXT
+    );
+    CREATE INDEX identifications_by_flight ON identifications (flight_id, id);
+    CREATE INDEX identifications_by_state ON identifications (state);
+    CREATE UNIQUE INDEX identifications_one_active_per_flight ON identifications (flight_id)
+        WHERE state IN ('queued', 'running')
+    """,
 )
 
 

@@ -15,7 +15,7 @@ from fastapi import APIRouter, Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from starlette.routing import Match, Mount
 
-from .api.routes import audit, cards, catalogue, flights, health, live, rehearsal, runs
+from .api.routes import audit, cards, catalogue, flights, health, identification, live, rehearsal, runs
 from .core.config import Settings, get_settings
 from .core.handlers import install_handlers
 from .core.openapi import ROLE_EXTENSION, install_openapi
@@ -54,16 +54,18 @@ def _on_startup(services: Services) -> None:
             services.vehicle.send_abort(actor="system")
         except Exception:
             logger.exception("abort after restart failed")
+    interrupted = services.identification.recover_after_restart()
     flight, repaired = services.flights.resume_after_restart()
     rules = getattr(services.vehicle, "rules", None) or services.settings.envelope_rules()
     services.audit.record("system", "service.start", result="ok",
                           recovered_runs=[r.id for r in recovered], open_flight=flight.id if flight else None,
-                          repaired_recordings=repaired,
+                          repaired_recordings=repaired, interrupted_identifications=interrupted,
                           vehicle_mode=services.settings.vehicle_mode,
                           envelope_rules=rules.to_dict() if rules is not None else None)
     if rules is not None:
         logger.info("envelope rules: %s", rules.to_dict())
     services.runs.listeners.append(lambda run: hub.publish({"type": "run", "run": services.runs.public(run)}))
+    services.runs.listeners.append(services.identification.on_run)  # the quick-look verdict of a completed run
 
 
 #: The service's own threads (besides the event loop's) that run raised with it.
@@ -139,6 +141,7 @@ def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) 
         services = build_services(settings, vehicle=vehicle if vehicle is not None else _make_vehicle(settings))
         app.state.services = services
         services.live.bind(asyncio.get_running_loop())
+        services.identification.bind(asyncio.get_running_loop())
         _on_startup(services)
         services.live.start_sampler(settings.live_rate_hz, lambda slow: live_sample(services, slow))
         # everything built so far lives as long as the service: out of the collector's sight, so
@@ -151,6 +154,7 @@ def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) 
             yield
         finally:
             await services.live.stop()
+            await services.identification.stop()
             services.audit.record("system", "service.stop")
             services.close()
 
@@ -167,7 +171,7 @@ def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) 
     install_openapi(app)
 
     api = APIRouter(prefix=API_PREFIX, dependencies=[Depends(refuse_unknown_query_parameters)])
-    for module in (health, catalogue, cards, flights, runs, audit, rehearsal, live):
+    for module in (health, catalogue, cards, flights, identification, runs, audit, rehearsal, live):
         _document_roles(module.router)
         api.include_router(module.router)
     app.include_router(api)

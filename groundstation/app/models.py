@@ -136,6 +136,7 @@ class RunRow:
     updated_at: str
     upload: dict[str, Any] | None
     created_by_id: int | None = None
+    verdict: dict[str, Any] | None = None  # the quick-look verdict (issue 14), once asked for
 
     @classmethod
     def from_row(cls, row: sqlite3.Row) -> "RunRow":
@@ -143,6 +144,8 @@ class RunRow:
         data["spec"] = json.loads(data.pop("spec_json"))
         upload = data.pop("upload_json")
         data["upload"] = None if upload is None else json.loads(upload)
+        verdict = data.pop("verdict_json", None)
+        data["verdict"] = None if verdict is None else json.loads(verdict)
         data["interrupted"] = bool(data["interrupted"])
         return cls(**data)
 

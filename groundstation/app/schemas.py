@@ -13,7 +13,7 @@ __all__ = [
     "ProposalCreate", "ProposalPublic", "ApprovalCreate", "CardCreate", "CardEntry", "CardPublic",
     "FlightCreate", "FlightPublic", "Recording", "RunCreate", "RunPublic", "RunHistoryEntry",
     "AbortRequest", "AbortResult", "AuditEntry", "RehearsalCreate", "RehearsalResult",
-    "RehearsalEntry", "RUN_STATES", "RunState", "PREVIEW_RATE_MIN_HZ", "PREVIEW_RATE_MAX_HZ", "MANOEUVRE_ID_PATTERN", "CARD_ID_PATTERN",
+    "RehearsalEntry", "IdentificationCreate", "IdentificationPublic", "Verdict", "RUN_STATES", "RunState", "PREVIEW_RATE_MIN_HZ", "PREVIEW_RATE_MAX_HZ", "MANOEUVRE_ID_PATTERN", "CARD_ID_PATTERN",
 ]
 
 RUN_STATES = ("planned", "uploading", "verified", "armed", "running", "completed", "aborted", "failed")
@@ -226,6 +226,29 @@ class RunHistoryEntry(BaseModel):
     reason: str | None
 
 
+class VerdictCheck(BaseModel):
+    name: str
+    estimate: float | None
+    relative_std: float | None
+    threshold: float
+    ok: bool
+
+
+class Verdict(BaseModel):
+    """The quick-look verdict of a completed run (docs/api.md "Quick-look verdict")."""
+
+    model_config = ConfigDict(extra="allow")
+
+    status: Literal["pending", "done", "error"]
+    verdict: Literal["adequate", "repeat"] | None = None
+    reason: str | None = None
+    manoeuvre_id: str | None = None
+    manoeuvre_class: str | None = None
+    checks: list[VerdictCheck] = []
+    method: str | None = None
+    duration_s: float | None = None
+
+
 class RunPublic(BaseModel):
     id: int
     manoeuvre_id: str
@@ -243,6 +266,7 @@ class RunPublic(BaseModel):
     history: list[RunHistoryEntry]
     persisted: bool = True
     recording_error: str | None = None
+    verdict: Verdict | None = Field(None, description="quick-look verdict; null until the run has completed")
 
 
 class AbortRequest(_In):
@@ -298,3 +322,38 @@ class RehearsalResult(BaseModel):
     turbulence: bool
     seed: int
     results: list[RehearsalEntry]
+
+
+#: An element of the state-space model, 1-based as in the paper (``a_4_4``, ``b_2_1``, ``c_17_2``), or ``table6``.
+ELEMENT_PATTERN = r"^(table6|[abcd]_[1-9][0-9]?_[1-9][0-9]?)$"
+
+
+class IdentificationCreate(_In):
+    """``POST /flights/{id}/identification``: what to estimate (every field optional)."""
+
+    method: Literal["fem", "oe"] = Field("fem", description="fem: filter error (process noise for turbulence); "
+                                                             "oe: output error, as the paper")
+    free: list[Annotated[str, Field(pattern=ELEMENT_PATTERN)]] = Field(
+        ["table6"], min_length=1, max_length=60, description="elements to estimate, or `table6` (the paper's 20)")
+    start: Literal["linear", "initial", "estimated"] = Field(
+        "linear", description="start of the free elements: Table 6 linear model, the paper's falsified "
+                              "initial values, or its estimates")
+    manoeuvres: list[Annotated[str, Field(pattern=MANOEUVRE_ID_PATTERN)]] | None = Field(
+        None, min_length=1, max_length=100, description="only these flown manoeuvres (default: all)")
+    amplitude_check: bool = Field(True, description="check elements for amplitude dependence (about doubles the time)")
+    level: Literal["cg", "sensor"] = Field("cg", description="c.g. quantities or the instruments' own data")
+
+
+class IdentificationPublic(BaseModel):
+    id: int
+    flight_id: int
+    state: Literal["queued", "running", "completed", "failed"]
+    options: dict[str, Any]
+    requested_by: str
+    created_at: str
+    started_at: str | None
+    finished_at: str | None
+    interrupted: bool
+    error: str | None
+    plots: list[str] = Field(description="paths of the PNG plots (GET with the token)")
+    result: dict[str, Any] | None = Field(None, description="rows, estimate, timings_s, manoeuvres; null until completed")

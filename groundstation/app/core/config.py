@@ -40,6 +40,11 @@ class Settings:
         How long the abort resends before giving up, s.
     sitl_speed : float
         Real-time factor of the embedded SITL (1 = real time).
+    identification_workers : int
+        Full estimations (``POST /flights/{id}/identification``) running at once, each in a
+        worker process at a lower CPU priority.
+    identification_queue : int
+        Estimations queued or running at once, all flights together; one more is ``503 busy``.
     envelope_rules_path : Path or None
         JSON or TOML file of envelope rules (``EnvelopeRules`` field names); unset = defaults.
     vehicle_system_id, vehicle_component_id : int or None
@@ -72,6 +77,8 @@ class Settings:
     live_rate_hz: float = 10.0
     abort_timeout_s: float = 3.0
     sitl_speed: float = 1.0
+    identification_workers: int = 1
+    identification_queue: int = 4
     envelope_rules_path: Path | None = None
     vehicle_system_id: int | None = None
     vehicle_component_id: int | None = None
@@ -118,6 +125,11 @@ class Settings:
     def recordings_dir(self) -> Path:
         """Where flight recordings (MCAP) are written."""
         return self.data_dir / "recordings"
+
+    @property
+    def identification_dir(self) -> Path:
+        """Where estimations write their tables and plots (one folder per estimation)."""
+        return self.data_dir / "identification"
 
 
 @lru_cache(maxsize=1)

@@ -15,6 +15,7 @@ from .cards import CardService
 from .catalogue import CatalogueService
 from .flights import FlightService
 from .heavy import HeavyWork
+from .identification import IdentificationService
 from .live import LiveHub
 from .run_control import RunControl
 from .runs import RunService
@@ -37,9 +38,13 @@ class Services:
     live: LiveHub
     vehicle: Any | None  # FlightControl, when a vehicle is attached
     heavy: HeavyWork
+    identification: IdentificationService | None = None
+    pools: tuple[Any, ...] = ()  # more worker pools to end with the service (the estimations')
 
     def close(self) -> None:
         self.heavy.close()
+        for pool in self.pools:
+            pool.close(terminate=True)  # an estimation of a minute must not hold up the stop
         if self.vehicle is not None:
             self.vehicle.close()
         self.db.close()
@@ -63,8 +68,18 @@ def build_services(settings: Settings, *, vehicle: Any | None = None) -> Service
     runs.recording_error = flights.recording_error
     flights.runs_ended_in_memory = runs.ended_unsaved
     control.service_checks = lambda run: disk_space_failures(settings, run)
+    hub = LiveHub()
+    heavy = HeavyWork(workers=settings.heavy_workers, queue=settings.heavy_queue)
+    # the estimations have worker processes of their own (the same design): a minute of
+    # estimation must not make previews and rehearsals wait; the verdicts (a second each) share
+    # the previews' workers
+    estimations = HeavyWork(workers=settings.identification_workers, queue=settings.identification_queue)
+    identification = IdentificationService(
+        db, flights, runs, settings.identification_dir, pool=estimations, quick_pool=heavy,
+        queue=settings.identification_queue, workers=settings.identification_workers,
+        with_truth=settings.vehicle_mode == "embedded", hub=hub)
     services = Services(settings, db, audit, TokenStore(db), catalogue, cards, flights, runs, control,
-                        LiveHub(), vehicle, HeavyWork(workers=settings.heavy_workers, queue=settings.heavy_queue))
+                        hub, vehicle, heavy, identification, (estimations,))
     return services
 
 

@@ -39,6 +39,11 @@ class FlightService:
         #: Ids of runs that have ended but are not on disk yet (``RunService.ended_unsaved``; set by the app).
         self.runs_ended_in_memory: Any = lambda: set()
 
+    @property
+    def recordings_dir(self) -> Path:
+        """Where the flights' MCAP segments are."""
+        return self._dir
+
     def recording_problem(self, flight_id: int) -> str | None:
         """Why flight ``flight_id`` is not being recorded now, or ``None`` while it is."""
         if self._recorder is None:  # no vehicle: nothing to record, and every vehicle step is refused anyway

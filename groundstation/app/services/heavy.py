@@ -183,9 +183,12 @@ class HeavyWork:
                 "cache_hits": self.hits, "cache_misses": self.misses, "cache_entries": len(self._cache),
                 "cache_bytes": self._cached_bytes}
 
-    def close(self) -> None:
-        """Stop the worker processes."""
+    def close(self, *, terminate: bool = False) -> None:
+        """Stop the worker processes; ``terminate``: at once, not after the jobs they are running."""
         with self._pool_lock:
             pool, self._pool = self._pool, None
         if pool is not None:
+            if terminate:
+                for process in list((getattr(pool, "_processes", None) or {}).values()):
+                    process.terminate()  # SIGTERM: a worker ignores only SIGINT
             pool.shutdown(wait=True, cancel_futures=True)

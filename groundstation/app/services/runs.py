@@ -142,7 +142,7 @@ class RunService:
             "flight_id": run.flight_id, "card_id": run.card_id, "card_index": run.card_index,
             "state": run.state, "reason": run.reason, "interrupted": run.interrupted,
             "created_by": run.created_by, "created_at": run.created_at, "updated_at": run.updated_at,
-            "upload": run.upload, "history": self.history(run.id),
+            "upload": run.upload, "history": self.history(run.id), "verdict": run.verdict,
             "persisted": run.id not in self._unsaved, "recording_error": self.recording_error(run.flight_id),
         }
 
