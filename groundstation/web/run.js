@@ -62,6 +62,10 @@
     const up = run && run.upload;
     $('#run-upload').textContent = up
       ? `verified on the autopilot: ${up.remote_path}, ${up.bytes} bytes, CRC32 ${typeof up.crc32 === 'number' ? '0x' + (up.crc32 >>> 0).toString(16).padStart(8, '0') : up.crc32}, table ${String(up.table_sha256).slice(0, 16)}…` : '';
+    const verdict = run && run.verdict;
+    $('#run-verdict').hidden = !verdict;
+    $('#run-verdict').textContent = hapgs.verdictText ? hapgs.verdictText(verdict) : '';
+    $('#run-verdict').className = 'verdict ' + (hapgs.verdictClass ? hapgs.verdictClass(verdict) : '');
     $('#run-history').replaceChildren(...(run ? run.history : []).map(h =>
       el('li', {}, `${hapgs.time(h.at)} ${h.state}`, h.by ? ` by ${h.by}` : '', h.reason ? ` — ${h.reason}` : '')));
     $('#prestart-refusal').hidden = !refusal;
@@ -71,6 +75,8 @@
     }
     document.body.dataset.runState = state;
   }
+
+  hapgs.renderRun = () => { if (document.body.dataset.screen === 'run') renderRun(); };
 
   async function step(button, label, path) {
     const run = hapgs.state.run;

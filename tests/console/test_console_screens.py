@@ -13,7 +13,7 @@ from tests.console.conftest import screenshot, sign_in, sign_out
 
 pytestmark = pytest.mark.timeout(120)
 
-SCREENS = ("run", "catalogue", "cards", "alerts", "audit")
+SCREENS = ("run", "catalogue", "cards", "identification", "alerts", "audit")
 
 
 def api(server, role: str, method: str, path: str, **kwargs) -> httpx.Response:
