@@ -6,7 +6,8 @@ flight (MCAP recording), then per entry create a run, upload over MAVLink FTP, l
 autopilot verify, arm, start once the pre-start checks pass, and follow it to its end under
 the envelope watch. Afterwards it exports the per-manoeuvre slices, draws one figure per
 manoeuvre in the style of the paper's Figures 5–8, writes a Rerun ``.rrd`` and returns the
-summary (peaks against the Table 4 limits and the outcome of each run).
+summary (peaks against the Table 4 limits, the outcome of each run and the service's
+quick-look verdict of it: adequate for identification, or repeat).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ Progress = Callable[[str], None]
 
 @dataclass(frozen=True)
 class ManoeuvreOutcome:
-    """One flown card entry: run id and state, its peaks and the figure drawn of it."""
+    """One flown card entry: run id and state, its peaks, the figure drawn of it, its quick-look verdict."""
 
     manoeuvre_id: str
     run_id: int
@@ -39,6 +40,7 @@ class ManoeuvreOutcome:
     reason: str | None
     peaks: dict[str, Any] = field(default_factory=dict)
     plot: Path | None = None
+    verdict: dict[str, Any] | None = None  # the run's quick-look verdict as the service stored it
 
 
 @dataclass(frozen=True)
@@ -246,10 +248,14 @@ def format_summary(outcomes: Sequence[ManoeuvreOutcome]) -> str:
     """A fixed-width table: per manoeuvre the outcome and its peaks against the limits.
 
     Limits: V_TAS inside V_O (9.1–11.0 m/s, Table 4), |Φ| < 7°, n_z 0.75–1.25 (section 5),
-    loads below 50 % of target (section 4.1).
+    loads below 50 % of target (section 4.1). The last column is the service's quick-look
+    verdict of the run (``adequate`` for identification or ``repeat``); the reasons follow
+    the table.
     """
-    header = f"{'manoeuvre':26s} {'outcome':10s} {'V_TAS min':>9s} {'V_TAS max':>9s} {'|phi| max':>9s} {'n_z min':>7s} {'n_z max':>7s} {'load max':>8s}"
+    header = (f"{'manoeuvre':26s} {'outcome':10s} {'V_TAS min':>9s} {'V_TAS max':>9s} {'|phi| max':>9s} {'n_z min':>7s} "
+              f"{'n_z max':>7s} {'load max':>8s} {'quick look':10s}")
     lines = [header, f"{'limits':26s} {'':10s} {'>= 9.1':>9s} {'<= 11.0':>9s} {'< 7.0':>9s} {'>= 0.75':>7s} {'<= 1.25':>7s} {'< 0.50':>8s}"]
+    reasons = []
     for item in outcomes:
         p = item.peaks
 
@@ -259,9 +265,22 @@ def format_summary(outcomes: Sequence[ManoeuvreOutcome]) -> str:
 
         lines.append(
             f"{item.manoeuvre_id:26s} {item.state:10s} {cell('v_tas_min_m_s', 9)} {cell('v_tas_max_m_s', 9)} "
-            f"{cell('phi_max_deg', 9)} {cell('nz_min', 7)} {cell('nz_max', 7)} {cell('load_ratio_max', 8)}"
+            f"{cell('phi_max_deg', 9)} {cell('nz_min', 7)} {cell('nz_max', 7)} {cell('load_ratio_max', 8)} "
+            f"{_verdict_word(item.verdict):10s}"
         )
+        if item.verdict is not None and item.verdict.get("reason"):
+            reasons.append(f"  {item.manoeuvre_id}: {_verdict_word(item.verdict)} — {item.verdict['reason']}")
+    if reasons:
+        lines += ["", "quick-look verdicts (is the run good enough for identification, or fly it again?):", *reasons]
     return "\n".join(lines)
+
+
+def _verdict_word(verdict: dict[str, Any] | None) -> str:
+    if verdict is None:
+        return "-"
+    if verdict.get("status") == "done":
+        return str(verdict.get("verdict"))
+    return str(verdict.get("status"))
 
 
 def _peaks_from_slice(columns: dict[str, np.ndarray]) -> dict[str, float]:
@@ -372,6 +391,7 @@ def run_demo(
         progress(f"holding {post_s:.0f} s more to record the end of the last response")
         time.sleep(post_s)
         flight = api.ok("POST", f"/flights/{flight['id']}/close")
+        outcomes = _with_verdicts(api, outcomes, progress=progress)
     finally:
         if live_view is not None:
             live_view.close()
@@ -397,7 +417,8 @@ def run_demo(
             plot = plot_response(match.t_s, channels, RESPONSE_PANELS[_surface_of(run["manoeuvre_id"])],
                                  plots_dir / f"{run['id']:02d}_{run['manoeuvre_id']}.png",
                                  title=f"{run['manoeuvre_id']} — {run['state']} (SITL, calm air)")
-        final.append(ManoeuvreOutcome(run["manoeuvre_id"], run["id"], run["state"], run.get("reason"), peaks, plot))
+        final.append(ManoeuvreOutcome(run["manoeuvre_id"], run["id"], run["state"], run.get("reason"), peaks, plot,
+                                      run.get("verdict")))
     rrd = out / "flight.rrd"
     try:
         report = replay_recording(recording, view=RerunView(parse_rerun_mode(["save", str(rrd)])), speed=0)
@@ -406,6 +427,24 @@ def run_demo(
         progress(f"could not write {rrd}: {exc}")
         rrd = None
     return DemoResult(out, recording, rrd, export_dir, result.summary_path, tuple(final))
+
+
+def _with_verdicts(api: _Api, runs: list[dict[str, Any]], *, progress: Progress,
+                   timeout_s: float = 120.0) -> list[dict[str, Any]]:
+    """The runs again once the service's quick look of every completed one has finished."""
+    deadline = time.monotonic() + timeout_s
+    out = []
+    for run in runs:
+        current = api.ok("GET", f"/runs/{run['id']}")
+        while (current.get("verdict") or {}).get("status") == "pending" and time.monotonic() < deadline:
+            time.sleep(0.2)
+            current = api.ok("GET", f"/runs/{run['id']}")
+        verdict = current.get("verdict")
+        if verdict is not None:
+            progress(f"  {current['manoeuvre_id']}: quick look {_verdict_word(verdict)}"
+                     + (f" ({verdict['reason']})" if verdict.get("reason") else ""))
+        out.append(current)
+    return out
 
 
 def _set_free_response(service: _Service, seconds: float, progress: Progress) -> None:

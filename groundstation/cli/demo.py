@@ -17,7 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Starts the SITL and the service on loopback, flies the first-flight card of the paper's "
                     "section 6.2 through the real path (MAVLink FTP upload, autopilot verify, arm, start, "
                     "envelope watch, MCAP recording), then writes the export slices, one plot per manoeuvre "
-                    "and a Rerun .rrd, and prints a summary table of peaks against limits.",
+                    "and a Rerun .rrd, and prints a summary table of peaks against limits with the service's "
+                    "quick-look verdict of each run (adequate for identification, or repeat).",
     )
     demo.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="output folder (default: out/demo-YYYYmmdd-HHMMSS)")

@@ -46,6 +46,17 @@ def test_summary_table_has_every_manoeuvre_within_the_paper_limits(demo_run):
         v_min, v_max, phi, nz_min, nz_max, load = map(float, cells[2:8])
         assert 9.1 - 0.3 < v_min <= 10.0 <= v_max < 11.0 + 0.3  # Table 4 band, touched at most briefly
         assert phi < 7.0 and 0.75 <= nz_min <= 1.0 <= nz_max <= 1.25 and load < 0.5  # sec. 4.3, sec. 5
+        assert cells[8] in ("adequate", "repeat"), cells  # the service's quick-look verdict of the run
+
+
+def test_summary_gives_the_quick_look_verdict_with_its_reason(demo_run):
+    _out, proc = demo_run
+    text = proc.stdout
+    assert "quick-look verdicts" in text
+    block = text[text.index("quick-look verdicts"):]
+    # the rudder doublet's class targets (Dutch roll / yaw) are judged by name against the threshold
+    line = next(line for line in block.splitlines() if line.strip().startswith("rud-doublet-short-left:"))
+    assert "b_6_3" in line or "a_6_6" in line, line
 
 
 def test_recording_is_an_indexed_mcap_with_events_and_raw_frames(demo_run):
