@@ -54,7 +54,7 @@ def test_a_completed_run_gets_its_verdict_and_the_closed_flight_its_estimate(tmp
         for check in checks.values():
             assert check["threshold"] == pytest.approx(0.05)
             assert check["ok"] == (check["relative_std"] is not None and check["relative_std"] <= check["threshold"])
-        assert verdict["duration_s"] > 3.0
+        assert verdict["duration_s"] > 3.0 and verdict["computed_in_s"] > 0
         # the verdict is in the run list too, and a planned run has none
         assert api.get("/runs", params={"flight_id": flight["id"]}).json()[0]["verdict"] == verdict
 

@@ -143,16 +143,20 @@ class IdentificationService:
         pending = {"status": "pending"}
         self._db.execute("UPDATE runs SET verdict_json=? WHERE id=? AND verdict_json IS NULL", (dumps(pending), run.id))
         ended_ns = time.time_ns()
-        self._loop.call_soon_threadsafe(self._spawn, self._verdict(run.id, run.manoeuvre_id, segment, ended_ns))
+        started = [h["at"] for h in self._runs.history(run.id) if h["state"] == "running"]
+        started_ns = _iso_ns(started[-1]) if started else 0
+        self._loop.call_soon_threadsafe(self._spawn, self._verdict(run.id, run.manoeuvre_id, segment, ended_ns,
+                                                                   started_ns))
 
-    async def _verdict(self, run_id: int, manoeuvre_id: str, segment: str, ended_ns: int) -> None:
+    async def _verdict(self, run_id: int, manoeuvre_id: str, segment: str, ended_ns: int, started_ns: int) -> None:
         answer: dict[str, Any]
         try:
             data = await self._run_retrying(self._quick, verdict_job, segment, manoeuvre_id, ended_ns,
-                                            str(self.work_dir / "scratch"))
+                                            str(self.work_dir / "scratch"), started_ns)
             doc = json.loads(data)
             if doc["ok"]:
-                answer = {"status": "done", **doc["verdict"], "duration_s": doc["duration_s"]}
+                answer = {"status": "done", **doc["verdict"], "duration_s": doc["duration_s"],
+                          "computed_in_s": round(doc["seconds"], 3)}
             else:
                 answer = {"status": "error", "reason": doc["error"]}
         except asyncio.CancelledError:
@@ -298,3 +302,11 @@ class IdentificationService:
         self._db.execute(f"UPDATE identifications SET {sets} WHERE id=?", (*values.values(), job_id))
         self._publish({"type": "identification", "identification": self.public(self.get(job_id), result=False)})
 
+
+
+def _iso_ns(text: str) -> int:
+    """UTC ns of one of the database's ISO times (``2026-12-17T16:50:32.123456Z``)."""
+    from datetime import datetime, timezone
+
+    moment = datetime.strptime(text.rstrip("Z"), "%Y-%m-%dT%H:%M:%S.%f").replace(tzinfo=timezone.utc)
+    return int(moment.timestamp()) * 1_000_000_000 + moment.microsecond * 1000

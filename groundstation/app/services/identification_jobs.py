@@ -8,8 +8,10 @@ by the time the job runs, the request that started it has been answered long ago
 
 - :func:`verdict_job`: the quick-look verdict of one just-flown manoeuvre from the flight's
   recording segment. The segment is still being written (the recorder flushes it every 0.5 s
-  but writes its index only at the end), so the job reads an indexed copy of every intact
-  record (``telemetry.recording.recover``) once the file holds data from after the run ended.
+  but writes its index only at the end), so the job reads what was written since its last
+  call, and writes a small indexed copy of the run's time window (every schema, channel and
+  attachment, the messages from 10 s before the run's start on) once the file holds data from
+  after the run ended.
 - :func:`estimation_job`: the full maximum-likelihood estimation (filter error by default) of
   a closed flight's recording, with the Table 6 rows and the plots after the paper's Figures
   11 and 12 written to a folder.
@@ -31,6 +33,7 @@ DEFAULT_OPTIONS: dict[str, Any] = {"method": "fem", "free": ["table6"], "start":
 #: The plot files an estimation may write (served by name, nothing else).
 PLOT_NAMES = ("fig11_longitudinal.png", "fig12_lateral.png")
 _POLL_S = 0.25
+_WINDOW_MARGIN_NS = 10_000_000_000
 
 
 def _dumps(value: Any) -> bytes:
@@ -42,23 +45,127 @@ def _problem(exc: BaseException) -> str:
     return text.splitlines()[0]
 
 
-def _readable(path: Path, scratch: Path) -> tuple[Path, int]:
-    """An indexed file with everything ``path`` holds now, and the time of its last message (UTC ns)."""
+class _SegmentScan:
+    """What has been read of a segment being written: schemas, channels, top-level records, chunks.
+
+    Kept per file in the worker process between verdicts, so each verdict reads only what the
+    recorder wrote since the last one (a full re-read of a long flight's file takes tens of
+    seconds: ``recover_mcap`` 0.5 s per MB here).
+    """
+
+    def __init__(self) -> None:
+        self.offset = 0  # file position after the last complete record read
+        self.schemas: dict[int, Any] = {}
+        self.channels: dict[int, Any] = {}
+        self.top_level: list[Any] = []  # metadata and attachments (the channel map)
+        self.chunks: list[tuple[int, int, int]] = []  # (file offset, message start ns, message end ns)
+        self.end_ns = 0
+
+    def update(self, path: Path) -> None:
+        """Read the records written since the last call (a cut record at the end waits for the next)."""
+        from mcap.records import Attachment, Chunk, Footer, Metadata
+        from mcap.stream_reader import StreamReader
+
+        with open(path, "rb") as f:
+            f.seek(self.offset)
+            reader = StreamReader(f, skip_magic=self.offset > 0, emit_chunks=True)
+            base = self.offset
+            try:
+                for record in reader.records:
+                    start = base + _position(reader)
+                    if isinstance(record, Chunk):
+                        self._scan_chunk(record)
+                        self.chunks.append((self.offset, record.message_start_time, record.message_end_time))
+                        self.end_ns = max(self.end_ns, record.message_end_time)
+                    elif isinstance(record, (Metadata, Attachment)):
+                        self.top_level.append(record)
+                    elif isinstance(record, Footer):
+                        break
+                    self.offset = start
+            except Exception:  # noqa: BLE001 - the record being written: read it next time
+                pass
+
+    def _scan_chunk(self, chunk: Any) -> None:
+        from mcap.records import Channel, Schema
+        from mcap.stream_reader import get_chunk_data_stream
+
+        from mcap.opcode import Opcode
+
+        stream, length = get_chunk_data_stream(chunk, validate_crc=False)
+        while stream.count < length:
+            opcode, size = stream.read1(), stream.read8()
+            if opcode == Opcode.SCHEMA:
+                schema = Schema.read(stream)
+                self.schemas[schema.id] = schema
+            elif opcode == Opcode.CHANNEL:
+                channel = Channel.read(stream)
+                self.channels[channel.id] = channel
+            else:
+                stream.read(size)
+
+    def write_window(self, path: Path, out: Path, lo_ns: int, hi_ns: int) -> None:
+        """An indexed MCAP of every schema, channel, metadata and attachment and the messages in [lo, hi]."""
+        from mcap.records import Attachment, Chunk, Message
+        from mcap.stream_reader import StreamReader, breakup_chunk
+        from mcap.writer import CompressionType, Writer
+
+        with open(out, "wb") as sink, open(path, "rb") as f:
+            writer = Writer(sink, compression=CompressionType.ZSTD)
+            writer.start(profile="hapgs", library="hapgs verdict window")
+            schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in self.schemas.items()}
+            channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
+                                                        dict(c.metadata)) for cid, c in self.channels.items()}
+            for record in self.top_level:
+                if isinstance(record, Attachment):
+                    writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
+                                          record.data)
+                else:
+                    writer.add_metadata(record.name, dict(record.metadata))
+            for offset, start_ns, end_ns in self.chunks:
+                if end_ns < lo_ns or start_ns > hi_ns:
+                    continue
+                f.seek(offset)
+                chunk = next(StreamReader(f, skip_magic=offset > 0, emit_chunks=True).records)
+                if not isinstance(chunk, Chunk):
+                    continue
+                for inner in breakup_chunk(chunk):
+                    if isinstance(inner, Message) and lo_ns <= inner.log_time <= hi_ns \
+                            and inner.channel_id in channel_ids:
+                        writer.add_message(channel_ids[inner.channel_id], inner.log_time, inner.data,
+                                           inner.publish_time, inner.sequence)
+            writer.finish()
+
+
+def _position(reader: Any) -> int:
+    return reader._stream.count  # noqa: SLF001 - as telemetry.recording.recover: the end of the last record
+
+
+_scans: dict[tuple[str, int, int], _SegmentScan] = {}
+
+
+def _readable(path: Path, scratch: Path, lo_ns: int, hi_ns: int) -> tuple[Path, int]:
+    """An indexed file with the messages of [lo, hi] ``path`` holds now, and its newest time (UTC ns)."""
     from telemetry.recording import Recording, RecordingError
-    from telemetry.recording.recover import recover_mcap
 
     try:
         with Recording(path) as rec:  # a finished segment (the flight was closed meanwhile)
             return path, int(rec.end_ns)
     except RecordingError:
         pass
-    copy = scratch / f"{path.stem}.readable.mcap"
-    recover_mcap(path, copy)
-    with Recording(copy) as rec:
-        return copy, int(rec.end_ns)
+    stat = path.stat()
+    key = (str(path), stat.st_dev, stat.st_ino)
+    scan = _scans.get(key)
+    if scan is None:
+        if len(_scans) > 16:
+            _scans.clear()
+        scan = _scans[key] = _SegmentScan()
+    scan.update(path)
+    copy = scratch / f"{path.stem}.window.mcap"
+    scan.write_window(path, copy, lo_ns, hi_ns)
+    return copy, scan.end_ns
 
 
-def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir: str,
+def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir: str, started_ns: int = 0,
                 wait_s: float = 10.0) -> tuple[Any, ...]:
     """The quick-look verdict of the last flight of ``manoeuvre_id`` in the recording ``segment``.
 
@@ -73,6 +180,9 @@ def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir
         message from then on, so the manoeuvre's end event is in it.
     scratch_dir : str
         Where the readable copy goes (removed afterwards).
+    started_ns : int
+        UTC time the run started, ns (0: unknown); the copy holds the messages from 10 s
+        before it on (the manoeuvre's start event among them).
     wait_s : float
         Longest wait for the recorder's flush, s.
 
@@ -95,7 +205,8 @@ def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir
         with tempfile.TemporaryDirectory(dir=scratch_dir) as tmp:
             deadline = time.monotonic() + wait_s
             while True:
-                readable, end_ns = _readable(path, Path(tmp))
+                lo_ns = max(0, started_ns - _WINDOW_MARGIN_NS) if started_ns else 0
+                readable, end_ns = _readable(path, Path(tmp), lo_ns, time.time_ns() + _WINDOW_MARGIN_NS)
                 if end_ns >= not_before_ns or time.monotonic() >= deadline:
                     break
                 time.sleep(_POLL_S)
