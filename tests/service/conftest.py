@@ -104,3 +104,11 @@ def live(settings: Settings, tokens: dict[str, str]) -> Iterator[LiveServer]:
     with LiveServer(create_app(settings)) as server:
         server.tokens = tokens
         yield server
+
+
+@pytest.fixture(scope="session")
+def short_recording(tmp_path_factory) -> Path:
+    """The identification tests' short card flown in the lockstep SITL (light turbulence), as MCAP."""
+    from tests.service.identification_support import fly_short_recording
+
+    return fly_short_recording(tmp_path_factory.mktemp("short-flight") / "short.mcap")

@@ -22,7 +22,7 @@ from groundstation.app.db import Database
 from groundstation.app.main import create_app
 from groundstation.app.services.tokens import TokenStore
 from tests.service.conftest import LiveServer
-from tests.service.identification_support import (TEST_FREE, LiveEvents, add_closed_flight, fly_short_recording,
+from tests.service.identification_support import (TEST_FREE, LiveEvents, add_closed_flight,
                                                   identification_done, wait_for)
 
 pytestmark = pytest.mark.timeout(240)
@@ -30,9 +30,9 @@ REPO = Path(__file__).resolve().parents[2]
 QUICK = {"free": TEST_FREE, "amplitude_check": False}
 
 
-@pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
-    return fly_short_recording(tmp_path_factory.mktemp("flight") / "short.mcap")
+@pytest.fixture
+def recording(short_recording) -> Path:
+    return short_recording
 
 
 def _service(tmp_path: Path, **settings) -> tuple[Settings, dict[str, str]]:

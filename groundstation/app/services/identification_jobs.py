@@ -200,6 +200,7 @@ def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir
 
     path = Path(segment)
     t0 = time.monotonic()
+    readable = path
     try:
         Path(scratch_dir).mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=scratch_dir) as tmp:
@@ -213,8 +214,9 @@ def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir
             slices = slices_from_recording(readable, manoeuvre_ids=[manoeuvre_id])
             data = to_manoeuvre_data(slices[-1])
             verdict = assess(data)
-    except (SysidError, ValueError, OSError) as exc:
-        return ("ok", _dumps({"ok": False, "error": _problem(exc)}))
+    except (SysidError, ValueError, OSError) as exc:  # named after the segment, not the scratch copy
+        problem = _problem(exc).replace(str(readable), path.name)
+        return ("ok", _dumps({"ok": False, "error": f"{manoeuvre_id} in {path.name}: {problem}"}))
     return ("ok", _dumps({"ok": True, "verdict": verdict.to_dict(), "duration_s": float(data.t_s[-1] - data.t_s[0]),
                           "seconds": time.monotonic() - t0}))
 
