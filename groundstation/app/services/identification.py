@@ -25,6 +25,7 @@ import asyncio
 import json
 import logging
 import shutil
+import sqlite3
 import time
 from pathlib import Path
 from typing import Any
@@ -140,9 +141,15 @@ class IdentificationService:
         if not flight.recording_files:
             return  # the service runs without a vehicle: nothing was recorded
         segment = str(self._flights.recordings_dir / flight.recording_files[-1])
-        pending = {"status": "pending"}
-        self._db.execute("UPDATE runs SET verdict_json=? WHERE id=? AND verdict_json IS NULL", (dumps(pending), run.id))
         ended_ns = time.time_ns()
+        try:
+            claimed = self._db.execute("UPDATE runs SET verdict_json=? WHERE id=? AND verdict_json IS NULL",
+                                       (dumps({"status": "pending"}), run.id)).rowcount
+        except sqlite3.OperationalError as exc:  # a full disk: the run is saved later and notified again
+            logger.warning("quick look of run %s not started now (%s); it starts once the run is saved", run.id, exc)
+            return
+        if not claimed:
+            return  # another notification of the same run got there first
         started = [h["at"] for h in self._runs.history(run.id) if h["state"] == "running"]
         started_ns = _iso_ns(started[-1]) if started else 0
         self._loop.call_soon_threadsafe(self._spawn, self._verdict(run.id, run.manoeuvre_id, segment, ended_ns,
@@ -168,7 +175,10 @@ class IdentificationService:
         self._store_verdict(run_id, answer)
 
     def _store_verdict(self, run_id: int, answer: dict[str, Any]) -> None:
-        self._db.execute("UPDATE runs SET verdict_json=? WHERE id=?", (dumps(answer), run_id))
+        try:
+            self._db.execute("UPDATE runs SET verdict_json=? WHERE id=?", (dumps(answer), run_id))
+        except sqlite3.OperationalError:  # it stays pending in the database; the live message still tells
+            logger.exception("verdict of run %s not stored", run_id)
         self._publish({"type": "verdict", "run_id": run_id, "verdict": answer})
 
     @staticmethod
