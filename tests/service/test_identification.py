@@ -129,6 +129,7 @@ def test_refusals_name_the_reason(tmp_path, recording):
         job = api.post(f"/flights/{closed}/identification", json=QUICK).json()
         r = api.post(f"/flights/{other}/identification", json=QUICK)
         assert r.status_code == 503 and r.json()["error"] == "busy", r.text
+        assert int(r.headers["Retry-After"]) >= 1 and r.json()["retry_after_s"] > 0
         events.wait(identification_done(job["id"]), timeout_s=180, what="estimation finished")
         # data the estimation cannot use: a failed job with a one-line reason, the service unharmed
         r = api.post(f"/flights/{other}/identification", json={**QUICK, "manoeuvres": ["rud-doublet-long-left"]})

@@ -33,6 +33,7 @@ from typing import Any
 from ..core.errors import Conflict, NotFound, ServiceError
 from ..db import Database, dumps, utc_now
 from ..models import Operator, RunRow
+from .heavy import Busy
 from .identification_jobs import DEFAULT_OPTIONS, PLOT_NAMES, estimation_job, verdict_job
 
 __all__ = ["IdentificationService", "IdentificationBusy", "RESTART_REASON", "STOP_REASON", "ACTIVE_STATES"]
@@ -46,11 +47,8 @@ _VERDICT_RESTART = "interrupted by service restart before the quick look finishe
                    "`hapgs identify --verdicts` on the recording gives it"
 
 
-class IdentificationBusy(ServiceError):
-    """Too many estimations queued or running (503); try again after ``retry_after_s``."""
-
-    status_code = 503
-    code = "busy"
+class IdentificationBusy(Busy):
+    """Too many estimations queued or running (``503 busy``); try again after ``retry_after_s``."""
 
 
 class IdentificationService:
@@ -65,10 +63,11 @@ class IdentificationService:
         The runs whose verdicts are stored.
     work_dir : Path
         ``<data>/identification``: one folder per estimation (table and plots), scratch copies.
-    pool : object
-        Runs the jobs: ``await pool.run(key, job, *args) -> bytes`` (a :class:`~.heavy.HeavyWork`).
-    quick_pool : object
-        Runs the verdicts (short jobs), same interface.
+    pool : HeavyWork
+        Runs the estimations (:class:`~.heavy.HeavyWork`: niced worker processes; its own instance,
+        so a minute of estimation does not hold up previews and rehearsals).
+    quick_pool : HeavyWork
+        Runs the verdicts (about a second each): the previews' and rehearsals' workers.
     queue : int
         Estimations queued or running at once, all flights together.
     workers : int
