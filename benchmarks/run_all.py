@@ -28,6 +28,7 @@ FULL = [
     ("safety", ["bench_safety.py", "--repeat", "3"]),
     ("console-abort", ["bench_console_abort.py", "--repeat", "3"]),
     ("sysid", ["bench_sysid.py", "--runs", "3"]),
+    ("identification", ["bench_identification.py", "--runs", "3"]),
 ]
 QUICK = [
     ("model", ["bench_model.py"]),
@@ -39,6 +40,7 @@ QUICK = [
     ("safety", ["bench_safety.py", "--repeat", "1", "--envelope-trials", "15", "--post-trials", "30"]),
     ("console-abort", ["bench_console_abort.py", "--repeat", "1", "--trials", "10"]),
     ("sysid", ["bench_sysid.py", "--runs", "1"]),
+    ("identification", ["bench_identification.py", "--runs", "1"]),
 ]
 
 
