@@ -21,10 +21,15 @@ def _fly_one_run(server) -> tuple[int, int]:
             api(server, "viewer", "POST", "/abort", json={"reason": "identification test: clean start"})
             wait_for(lambda: api(server, "director", "POST", f"/flights/{flight['id']}/close"),
                      lambda r: r.status_code == 200, timeout_s=30, what="the old flight closed")
+    # the safety process and the SITL come up in the background: the vehicle link first
+    wait_for(lambda: api(server, "viewer", "GET", "/health").json().get("vehicle_link"), bool, timeout_s=60,
+             what="vehicle link")
     flight = api(server, "director", "POST", "/flights", json={"name": "FT-identify"}).json()
     run = api(server, "director", "POST", "/runs", json={"manoeuvre_id": MANOEUVRE}).json()
-    assert api(server, "director", "POST", f"/runs/{run['id']}/upload").json()["state"] == "verified"
-    assert api(server, "director", "POST", f"/runs/{run['id']}/arm").json()["state"] == "armed"
+    uploaded = api(server, "director", "POST", f"/runs/{run['id']}/upload")
+    assert uploaded.status_code == 200 and uploaded.json()["state"] == "verified", uploaded.text
+    armed = api(server, "director", "POST", f"/runs/{run['id']}/arm")
+    assert armed.status_code == 200 and armed.json()["state"] == "armed", armed.text
     wait_for(lambda: api(server, "director", "POST", f"/runs/{run['id']}/start"), lambda r: r.status_code == 200,
              timeout_s=60, what="pre-start checks pass")
     return flight["id"], run["id"]
