@@ -10,7 +10,7 @@ from tests.console.conftest import screenshot, sign_in
 from tests.console.test_console_flight import api
 from tests.service.identification_support import wait_for
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(900)  # niced estimation workers get a tenth of a core beside a CPU hog
 MANOEUVRE = "ail-121-left"
 
 
@@ -41,7 +41,7 @@ def test_verdict_shown_and_flight_identified_from_the_console(page, console_serv
     # the run panel follows the run live and shows its verdict once the quick look is done
     page.wait_for_function(f"document.querySelector('#run-id').textContent === '#{run_id}'", timeout=30_000)
     page.wait_for_function("document.querySelector('#run-verdict').className.match(/v-(adequate|repeat|error)/)",
-                           timeout=90_000)
+                           timeout=300_000)
     stored = api(console_server, "viewer", "GET", f"/runs/{run_id}").json()["verdict"]
     assert stored["status"] == "done", stored
     text = page.inner_text("#run-verdict")
@@ -58,7 +58,7 @@ def test_verdict_shown_and_flight_identified_from_the_console(page, console_serv
     page.fill("#ident-free", "a_4_4, b_4_2")
     page.uncheck("#ident-amplitude")
     page.click("#ident-form button")
-    page.wait_for_selector("#ident-status[data-state='completed'], #ident-status[data-state='failed']", timeout=180_000)
+    page.wait_for_selector("#ident-status[data-state='completed'], #ident-status[data-state='failed']", timeout=600_000)
     assert page.get_attribute("#ident-status", "data-state") == "completed", page.inner_text("#ident-status")
     page.wait_for_selector("#ident-table tr[data-parameter='b_4_2']")
     job = api(console_server, "viewer", "GET", f"/flights/{flight_id}/identification").json()

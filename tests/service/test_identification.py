@@ -25,7 +25,7 @@ from tests.service.conftest import LiveServer
 from tests.service.identification_support import (TEST_FREE, LiveEvents, add_closed_flight,
                                                   identification_done, wait_for)
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(900)  # niced estimation workers get a tenth of a core beside a CPU hog
 REPO = Path(__file__).resolve().parents[2]
 QUICK = {"free": TEST_FREE, "amplitude_check": False}
 
@@ -64,7 +64,7 @@ def test_estimation_runs_in_the_background_once_per_flight_and_keeps_table_and_p
         assert again.status_code == 200 and again.json()["id"] == job["id"], again.text
         # the service keeps answering while the estimation runs (it is in a worker process)
         assert api.get("/flights").status_code == 200
-        done = events.wait(identification_done(job["id"]), timeout_s=180, what="estimation finished")
+        done = events.wait(identification_done(job["id"]), timeout_s=600, what="estimation finished")
         assert done["identification"]["state"] == "completed", done
         seen = [m["identification"]["state"] for m in events.messages
                 if m.get("type") == "identification" and m["identification"]["id"] == job["id"]]
@@ -92,7 +92,7 @@ def test_estimation_runs_in_the_background_once_per_flight_and_keeps_table_and_p
         # finished: a new request is a new job
         second = api.post(f"/flights/{flight_id}/identification", json={**QUICK, "method": "oe"})
         assert second.status_code == 202 and second.json()["id"] != job["id"]
-        events.wait(identification_done(second.json()["id"]), timeout_s=180, what="second estimation")
+        events.wait(identification_done(second.json()["id"]), timeout_s=600, what="second estimation")
         audit = api.get("/audit", params={"action": "identification."}).json()
         assert [e["detail"]["identification_id"] for e in audit] == [second.json()["id"], job["id"]]
 
@@ -130,11 +130,11 @@ def test_refusals_name_the_reason(tmp_path, recording):
         r = api.post(f"/flights/{other}/identification", json=QUICK)
         assert r.status_code == 503 and r.json()["error"] == "busy", r.text
         assert int(r.headers["Retry-After"]) >= 1 and r.json()["retry_after_s"] > 0
-        events.wait(identification_done(job["id"]), timeout_s=180, what="estimation finished")
+        events.wait(identification_done(job["id"]), timeout_s=600, what="estimation finished")
         # data the estimation cannot use: a failed job with a one-line reason, the service unharmed
         r = api.post(f"/flights/{other}/identification", json={**QUICK, "manoeuvres": ["rud-doublet-long-left"]})
         assert r.status_code == 202
-        failed = events.wait(identification_done(r.json()["id"]), timeout_s=120, what="failed estimation")
+        failed = events.wait(identification_done(r.json()["id"]), timeout_s=600, what="failed estimation")
         assert failed["identification"]["state"] == "failed"
         body = api.get(f"/flights/{other}/identification").json()
         assert "rud-doublet-long-left" in body["error"] and "\n" not in body["error"] and body["result"] is None

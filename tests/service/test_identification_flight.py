@@ -17,7 +17,7 @@ from groundstation.app.services.tokens import TokenStore
 from tests.service.conftest import LiveServer
 from tests.service.identification_support import LiveEvents, identification_done, wait_for
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(900)  # niced estimation workers get a tenth of a core beside a CPU hog
 MANOEUVRE = "ail-121-left"  # 4 s of input: the shortest catalogue entry with a class target
 
 
@@ -42,7 +42,7 @@ def test_a_completed_run_gets_its_verdict_and_the_closed_flight_its_estimate(tmp
                            timeout_s=60, what="pre-start checks pass")
         assert started.json()["state"] == "running"
         message = events.wait(lambda m: m.get("type") == "verdict" and m["run_id"] == run["id"]
-                              and m["verdict"]["status"] != "pending", timeout_s=90, what="verdict of the run")
+                              and m["verdict"]["status"] != "pending", timeout_s=300, what="verdict of the run")
         verdict = message["verdict"]
         assert verdict["status"] == "done", verdict
         stored = api.get(f"/runs/{run['id']}").json()
@@ -62,7 +62,7 @@ def test_a_completed_run_gets_its_verdict_and_the_closed_flight_its_estimate(tmp
         engineer = {"Authorization": f"Bearer {tokens['engineer']}"}
         job = api.post(f"/flights/{flight['id']}/identification", headers=engineer,
                        json={"free": ["a_4_4", "b_4_2"], "amplitude_check": False}).json()
-        events.wait(identification_done(job["id"]), timeout_s=180, what="estimation of the flight")
+        events.wait(identification_done(job["id"]), timeout_s=600, what="estimation of the flight")
         result = api.get(f"/flights/{flight['id']}/identification").json()
         assert result["state"] == "completed", result
         rows = {r["parameter"]: r for r in result["result"]["rows"]}

@@ -13,7 +13,7 @@ from ..models import RunRow
 from .audit import AuditLog
 from .cards import CardService
 from .catalogue import CatalogueService
-from .flights import FlightService
+from .flights import EMBEDDED_SITL, FlightService
 from .heavy import HeavyWork
 from .identification import IdentificationService
 from .live import LiveHub
@@ -62,7 +62,8 @@ def build_services(settings: Settings, *, vehicle: Any | None = None) -> Service
     cards = CardService(db, catalogue)
     cards.seed()
     runs = RunService(db, catalogue, cards, audit)
-    flights = FlightService(db, settings.recordings_dir, vehicle, runs=runs)
+    flights = FlightService(db, settings.recordings_dir, vehicle, runs=runs,
+                            flown_against=EMBEDDED_SITL if settings.vehicle_mode == "embedded" else (settings.mavlink or "none"))
     runs.recording_problem = flights.recording_problem
     control = RunControl(runs, catalogue, audit, vehicle)
     runs.recording_error = flights.recording_error
@@ -77,7 +78,7 @@ def build_services(settings: Settings, *, vehicle: Any | None = None) -> Service
     identification = IdentificationService(
         db, flights, runs, settings.identification_dir, pool=estimations, quick_pool=heavy,
         queue=settings.identification_queue, workers=settings.identification_workers,
-        with_truth=settings.vehicle_mode == "embedded", hub=hub)
+        hub=hub)
     services = Services(settings, db, audit, TokenStore(db), catalogue, cards, flights, runs, control,
                         hub, vehicle, heavy, identification, (estimations,))
     return services

@@ -12,7 +12,11 @@ from ..core.errors import Conflict, InvalidInput, NotFound
 from ..db import Database, is_storage_fault, utc_now
 from ..models import FlightRow, Operator
 
-__all__ = ["FlightService", "Recorder"]
+__all__ = ["EMBEDDED_SITL", "FlightService", "Recorder"]
+
+#: ``hapgs.flown_against`` of a flight flown against the service's embedded SITL (else the
+#: ``--mavlink`` connection string): the SITL's true values are shown only beside such a flight.
+EMBEDDED_SITL = "embedded-sitl"
 
 
 class Recorder(Protocol):
@@ -28,8 +32,10 @@ class Recorder(Protocol):
 class FlightService:
     """Open, close and list flights; recordings live in ``recordings_dir``."""
 
-    def __init__(self, db: Database, recordings_dir: Path, recorder: Recorder | None, runs: Any = None) -> None:
+    def __init__(self, db: Database, recordings_dir: Path, recorder: Recorder | None, runs: Any = None,
+                 flown_against: str = "") -> None:
         self._db = db
+        self._flown_against = flown_against  # the vehicle, written into every segment's metadata
         self._dir = Path(recordings_dir)
         self._dir.mkdir(parents=True, exist_ok=True)
         self._recorder = recorder
@@ -70,7 +76,7 @@ class FlightService:
         meta = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in flight.metadata.items()}
         meta.update({"hapgs.flight_id": str(flight.id), "hapgs.flight_name": flight.name,
                      "hapgs.opened_by": flight.opened_by, "hapgs.opened_at": flight.opened_at,
-                     "hapgs.notes": flight.notes})
+                     "hapgs.notes": flight.notes, "hapgs.flown_against": self._flown_against})
         return meta
 
     def _start_segment(self, flight: FlightRow) -> None:

@@ -72,12 +72,10 @@ class IdentificationService:
         Estimations queued or running at once, all flights together.
     workers : int
         Estimations running at once.
-    with_truth : bool
-        Rows carry the SITL's true values (the service flies the embedded SITL).
     """
 
     def __init__(self, db: Database, flights: Any, runs: Any, work_dir: Path, *, pool: Any, quick_pool: Any,
-                 queue: int = 4, workers: int = 1, with_truth: bool = False, hub: Any = None) -> None:
+                 queue: int = 4, workers: int = 1, hub: Any = None) -> None:
         self._db = db
         self._flights = flights
         self._runs = runs
@@ -85,7 +83,6 @@ class IdentificationService:
         self._pool = pool
         self._quick = quick_pool
         self.queue = queue
-        self.with_truth = with_truth
         self._hub = hub
         self._slots = asyncio.Semaphore(workers)
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -293,7 +290,7 @@ class IdentificationService:
                 self._set(job_id, state="running", started_at=utc_now())
                 if out_dir.exists():
                     shutil.rmtree(out_dir)  # a job id reused after a database reset must not show old plots
-                data = await self._pool.run(None, estimation_job, sources, options, str(out_dir), self.with_truth)
+                data = await self._pool.run(None, estimation_job, sources, options, str(out_dir))
             doc = json.loads(data)
             if doc["ok"]:
                 self._set(job_id, state="completed", finished_at=utc_now(), result_json=json.dumps(doc, allow_nan=False))

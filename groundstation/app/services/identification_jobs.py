@@ -221,7 +221,26 @@ def verdict_job(segment: str, manoeuvre_id: str, not_before_ns: int, scratch_dir
                           "seconds": time.monotonic() - t0}))
 
 
-def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str, with_truth: bool) -> tuple[Any, ...]:
+def flown_against_embedded_sitl(sources: list[str]) -> bool:
+    """Whether every segment's flight metadata says it was flown against the embedded SITL."""
+    from mcap.reader import make_reader
+
+    from groundstation.app.services.flights import EMBEDDED_SITL
+
+    if not sources:
+        return False
+    for source in sources:
+        try:
+            with open(source, "rb") as stream:
+                records = [dict(m.metadata) for m in make_reader(stream).iter_metadata()]
+        except Exception:  # noqa: BLE001 - an unreadable segment claims nothing
+            return False
+        if not any(record.get("hapgs.flown_against") == EMBEDDED_SITL for record in records):
+            return False
+    return True
+
+
+def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str) -> tuple[Any, ...]:
     """Estimate the free elements from ``sources`` (closed MCAP segments); rows, fit, plots.
 
     Parameters
@@ -234,8 +253,6 @@ def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str, wi
         None for all), ``amplitude_check`` (bool), ``level`` (``cg``/``sensor``).
     out_dir : str
         Folder for ``table.csv``, ``table.md`` and the plots (created).
-    with_truth : bool
-        Add the SITL's true values (its linearisation at trim) to the rows.
 
     Returns
     -------
@@ -281,7 +298,9 @@ def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str, wi
                                                                  full=est))
                 timings["amplitude_check"] = time.monotonic() - t0
         t0 = time.monotonic()
-        rows = table6_rows(est, truth=sitl_truth() if with_truth else None)
+        # the SITL's true values (its linearisation at trim) only beside a flight that the
+        # recording says was flown against the embedded SITL, whatever this service flies now
+        rows = table6_rows(est, truth=sitl_truth() if flown_against_embedded_sitl(sources) else None)
         out = Path(out_dir)
         write_table(rows, out, stem="table")
         plots = [p.name for p in plot_fits(est, out, title="hapgs identification")]
