@@ -14,10 +14,20 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-__all__ = ["mavlink", "new_codec", "GCS_SYSTEM_ID", "GCS_COMPONENT_ID", "VEHICLE_SYSTEM_ID", "VEHICLE_COMPONENT_ID"]
+__all__ = ["mavlink", "new_codec", "GCS_SYSTEM_ID", "GCS_COMPONENT_ID", "VEHICLE_SYSTEM_ID", "VEHICLE_COMPONENT_ID",
+           "PILOT_GCS_SYSTEM_ID", "PILOT_GCS_COMPONENT_ID"]
 
-GCS_SYSTEM_ID = 255
+#: hapgs's own MAVLink system id by default. Not 255: QGroundControl and Mission Planner send as
+#: 255/190 by default, and a test team keeps one of them running beside hapgs on the same vehicle
+#: (sometimes through hapgs's ``--forward``). Two ground stations with one id would each get the
+#: other's COMMAND_ACKs and FTP replies, and the onboard player's GCS-heartbeat watch (by system
+#: id) would take the pilot's heartbeat for hapgs's. The price: ArduPilot takes RC overrides and
+#: runs its GCS failsafe only for ``SYSID_MYGCS`` (255 by default), see docs/ardupilot.md.
+GCS_SYSTEM_ID = 245
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+#: The ids QGroundControl and Mission Planner use by default (and ArduPilot's default SYSID_MYGCS).
+PILOT_GCS_SYSTEM_ID = 255
+PILOT_GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_SYSTEM_ID = 1
 VEHICLE_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 

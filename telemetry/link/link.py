@@ -80,7 +80,8 @@ def open_link(
         ``serial:DEVICE[:BAUD]`` or ``DEVICE[,BAUD]``. Port 0 binds a free port
         (see :attr:`MavlinkLink.local_address`).
     source_system, source_component : int
-        Ids stamped on what we send (default the ground station, 255/190).
+        Ids stamped on what we send (default hapgs's ground-station ids, ``protocol.mavlink.GCS_SYSTEM_ID``
+        / ``GCS_COMPONENT_ID``, 245/190).
     heartbeat : bool
         Start the 1 Hz GCS heartbeat right away (see :meth:`MavlinkLink.start_heartbeat`).
     receive_buffer_bytes : int, optional

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from telemetry.link import ConnectionStringError, LinkTimeout, NoPeerError, open_link
-from protocol.mavlink import mavlink, new_codec
+from protocol.mavlink import GCS_SYSTEM_ID, mavlink, new_codec
 from telemetry.link.transports import parse_connection
 
 from tm_traffic import Vehicle, attitude, unknown_frame
@@ -83,7 +83,7 @@ def test_udpin_replies_to_the_last_sender(udp_link):
         udp_link.send(mavlink.MAVLink_ping_message(1, 2, 0, 0))
         data, _ = b.sock.recvfrom(1000)
         msg = new_codec(9, 9).parse_buffer(data)[0]
-        assert msg.get_type() == "PING" and msg.get_srcSystem() == 255 and msg.get_srcComponent() == 190
+        assert msg.get_type() == "PING" and msg.get_srcSystem() == GCS_SYSTEM_ID and msg.get_srcComponent() == 190
         assert udp_link.stats().sent == 1
     finally:
         a.close()
