@@ -26,6 +26,7 @@ from ._catalogue import (
     make_approval,
     manoeuvre_class,
 )
+from ._scaling import CatalogueScale, scaled_catalogue, scaled_spec
 from ._design import LimiterReport, Manoeuvre, Signal, design
 from ._errors import ManoeuvreDefinitionError, TableFormatError, UnknownManoeuvreError
 from ._properties import DEFAULT_BANDS_HZ, SignalProperties, excitation_spectrum, signal_properties
@@ -94,6 +95,9 @@ __all__ = [
     "catalogue_to_toml",
     "IdentificationTarget",
     "manoeuvre_class",
+    "CatalogueScale",
+    "scaled_spec",
+    "scaled_catalogue",
     # signal primitives
     "FLIGHT_TEST_C1",
     "FLIGHT_TEST_C2",

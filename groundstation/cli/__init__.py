@@ -33,6 +33,7 @@ _COMMAND_MODULES = (
     "groundstation.cli.demo",
     "groundstation.cli.identify",
     "groundstation.cli.ardupilot",
+    "groundstation.cli.aircraft",
 )
 
 

@@ -8,7 +8,8 @@ Subcommands::
     hapgs catalogue plot ID -o FILE.png
 
 ``--catalogue PATH`` (before the subcommand) reads another catalogue file instead of the
-packaged one. User mistakes (unknown id, bad rate, bad file) raise ``ValueError`` or
+packaged one; ``--aircraft NAME|FILE`` the catalogue of an aircraft profile (scaled or its own,
+docs/aircraft.md). User mistakes (unknown id, bad rate, bad file) raise ``ValueError`` or
 ``LookupError`` subclasses, which the dispatcher prints as one line with exit code 2.
 """
 
@@ -52,8 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "catalogue", help="the approved manoeuvre catalogue (Table 5)",
         description="List, show, tabulate and plot the approved system-identification manoeuvres.",
     )
-    parser.add_argument("--catalogue", metavar="PATH", default=None,
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--catalogue", metavar="PATH", default=None,
                         help="catalogue TOML file (default: the packaged Table 5 catalogue)")
+    source.add_argument("--aircraft", metavar="NAME|FILE", default=None,
+                        help="the catalogue of this aircraft profile (hap-alpha, arduplane-sitl or a file)")
     commands = parser.add_subparsers(dest="catalogue_command", metavar="SUBCOMMAND")
     commands.required = True
 
@@ -103,6 +107,10 @@ def _pipe_safe(handler: Callable[[argparse.Namespace], int]) -> Callable[[argpar
 
 
 def _catalogue(args: argparse.Namespace) -> Catalogue:
+    if getattr(args, "aircraft", None):
+        from groundstation.aircraft import load_profile
+
+        return load_profile(args.aircraft).catalogue()
     return load_catalogue(args.catalogue)
 
 

@@ -3,14 +3,16 @@
 Usage::
 
     hapgs rehearse ID [ID ...] [--json] [--turbulence] [--seed S] [--settle-s T]
-                      [--catalogue PATH]
+                      [--catalogue PATH | --aircraft NAME|FILE]
 
 Each manoeuvre starts from trim (100 m, 10 m/s), is played sample-exact at 100 Hz (open
 loop, trim + table) and trim is held ``--settle-s`` seconds afterwards. With ``--json`` the
 output is a JSON list of objects ``{"id": ..., <peak keys>}`` (keys of
 :data:`sim_bridge.rehearsal.PEAK_KEYS`); otherwise a readable table. Calm air unless
 ``--turbulence``. An unknown id raises ``UnknownManoeuvreError`` (a ``LookupError``):
-one line on stderr, exit code 2.
+one line on stderr, exit code 2. ``--aircraft`` takes the manoeuvres from that profile's
+catalogue; the model is the project's SITL (HAP-alpha), so only a profile flown by it
+(autopilot ``hapgs-sitl``) can be rehearsed: another aircraft is refused (exit 2).
 """
 
 from __future__ import annotations
@@ -44,15 +46,29 @@ def rehearse_ids(
     seed: int = 0,
     settle_s: float = 10.0,
     catalogue_path: str | None = None,
+    aircraft: str | None = None,
 ) -> list[dict[str, float | str]]:
     """Rehearse catalogue manoeuvres; return one ``{"id", <peaks>}`` dict per id, in order.
 
-    All ids are looked up before the first flight, so a typo fails fast.
+    All ids are looked up before the first flight, so a typo fails fast. ``aircraft`` names a
+    profile (packaged name or file) whose catalogue to fly; it must be flown by the project's
+    SITL (``AircraftProfileError`` otherwise).
     """
     from manoeuvre_lib import load_catalogue, render_table
     from sim_bridge.rehearsal import rehearse
 
-    catalogue = load_catalogue(catalogue_path)
+    if aircraft is not None:
+        from groundstation.aircraft import AircraftProfileError, load_profile
+
+        profile = load_profile(aircraft)
+        if profile.autopilot != "hapgs-sitl":
+            raise AircraftProfileError(
+                f"aircraft {profile.name!r} is flown by {profile.autopilot!r}: the rehearsal model is the project's "
+                "SITL of HAP-alpha, which says nothing about that aircraft (fly it on its own SITL instead)",
+                field="aircraft.autopilot")
+        catalogue = profile.catalogue() if catalogue_path is None else load_catalogue(catalogue_path)
+    else:
+        catalogue = load_catalogue(catalogue_path)
     entries = [catalogue.get_entry(i) for i in ids]
     out: list[dict[str, float | str]] = []
     for manoeuvre_id, entry in zip(ids, entries):
@@ -83,6 +99,7 @@ def _handle(args: argparse.Namespace) -> int:
         seed=args.seed,
         settle_s=args.settle_s,
         catalogue_path=args.catalogue,
+        aircraft=args.aircraft,
     )
     if args.json:
         json.dump(rows, sys.stdout, indent=2)
@@ -107,6 +124,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="turbulence seed (default 0)")
     parser.add_argument("--settle-s", type=float, default=10.0, dest="settle_s",
                         help="trim held after the table (s, default 10)")
-    parser.add_argument("--catalogue", default=None, metavar="PATH",
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--catalogue", default=None, metavar="PATH",
                         help="catalogue TOML file (default: the packaged one)")
+    source.add_argument("--aircraft", default=None, metavar="NAME|FILE",
+                        help="fly this aircraft profile's catalogue (a profile of the project's SITL: hap-alpha)")
     parser.set_defaults(handler=_handle)

@@ -19,15 +19,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .rules import Alert, EnvelopeRules, EnvelopeSample, EnvelopeStatus
+from .sources import SourceDecoder, TelemetrySources
 from .watch import EnvelopeWatch
 
 __all__ = ["EnvelopeMonitor", "ChannelLocator", "ChannelMapError", "ENVELOPE_MESSAGE_TYPES"]
 
 log = logging.getLogger(__name__)
 
-GRAVITY_M_S2 = 9.80665
-ENVELOPE_MESSAGE_TYPES = ("HEARTBEAT", "DEBUG_FLOAT_ARRAY", "ATTITUDE", "VFR_HUD", "HIGHRES_IMU")
-_FALLBACK_AFTER_S = 1.0  # use VFR_HUD / HIGHRES_IMU only when the engineering array is this stale
+#: The message types the default sources (the project's SITL) read.
+ENVELOPE_MESSAGE_TYPES = TelemetrySources().message_types
 
 
 class ChannelMapError(ValueError):
@@ -106,6 +106,9 @@ class EnvelopeMonitor:
         Start armed (aborts) or disarmed (alerts only).
     channels : ChannelLocator, optional
         Where V_TAS, n_z and the load ratios live (default: the protocol's array layout).
+    sources : TelemetrySources, optional
+        Which messages feed each quantity, best first (default: the engineering channels, then
+        VFR_HUD / HIGHRES_IMU; an aircraft profile names its own).
     target_system : int or None
         Only packets from this MAVLink system are envelope data; ``None`` takes every packet
         (for a link that already hears only the vehicle, ``groundstation.vehicle.identity``).
@@ -120,9 +123,10 @@ class EnvelopeMonitor:
                  on_alert: Callable[[Alert, EnvelopeStatus], Any] | None = None,
                  armed: bool = False, channels: ChannelLocator | None = None, target_system: int | None = 1,
                  status_rate_hz: float = 10.0, tick_s: float = 0.05,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, sources: TelemetrySources | None = None) -> None:
         self.rules = rules
-        self.channels = channels or ChannelLocator()
+        self.sources = sources or TelemetrySources()
+        self._decoder = SourceDecoder(self.sources, channels or ChannelLocator())
         self._watch = EnvelopeWatch(rules)
         self._on_abort = on_abort
         self._on_status = on_status
@@ -133,7 +137,6 @@ class EnvelopeMonitor:
         self._armed = armed
         self._fired = False
         self._latest: EnvelopeStatus | None = None
-        self._last_array_s = {"v_tas": -math.inf, "nz": -math.inf}
         self._status_period_s = 1.0 / status_rate_hz
         self._tick_s = tick_s
         self._closed = threading.Event()
@@ -145,7 +148,7 @@ class EnvelopeMonitor:
         #: The received message whose sample triggered the last ``on_abort`` (``None``: a timeout did).
         self.abort_trigger: Any = None
         self._seed_heartbeat(link)
-        self._unsubscribe = link.subscribe(self._on_message, types=ENVELOPE_MESSAGE_TYPES)
+        self._unsubscribe = link.subscribe(self._on_message, types=self.sources.message_types)
         self._thread = threading.Thread(target=self._run_timer, name="envelope-monitor", daemon=True)
         self._thread.start()
 
@@ -174,6 +177,15 @@ class EnvelopeMonitor:
         with self._lock:
             self._armed = False
             self._fired = False
+
+    @property
+    def channels(self) -> ChannelLocator:
+        """Where the engineering channels are (a new channel map may be set while running)."""
+        return self._decoder.channels
+
+    @channels.setter
+    def channels(self, locator: ChannelLocator) -> None:
+        self._decoder.channels = locator
 
     @property
     def armed(self) -> bool:
@@ -228,33 +240,7 @@ class EnvelopeMonitor:
             self._fire(status, received)
 
     def _decode(self, kind: str, msg: Any, now: float) -> EnvelopeSample | None:
-        ch = self.channels
-        if kind == "DEBUG_FLOAT_ARRAY":
-            array_id, data = msg.array_id, msg.data
-            v_tas = nz = ratio = None
-            if ch.v_tas is not None and ch.v_tas[0] == array_id:
-                v_tas = float(data[ch.v_tas[1]])
-                self._last_array_s["v_tas"] = now
-            if ch.nz is not None and ch.nz[0] == array_id:
-                nz = float(data[ch.nz[1]])
-                self._last_array_s["nz"] = now
-            ratios = [float(data[i]) for a, i in ch.load_ratios if a == array_id]
-            if ratios:
-                ratio = max(ratios)
-            if v_tas is None and nz is None and ratio is None:
-                return None
-            return EnvelopeSample(t_s=now, v_tas_m_s=v_tas, nz=nz, load_ratio=ratio)
-        if kind == "ATTITUDE":
-            return EnvelopeSample(t_s=now, phi_deg=math.degrees(msg.roll))
-        if kind == "VFR_HUD":
-            if now - self._last_array_s["v_tas"] < _FALLBACK_AFTER_S:
-                return None
-            return EnvelopeSample(t_s=now, v_tas_m_s=float(msg.airspeed))
-        if kind == "HIGHRES_IMU":
-            if now - self._last_array_s["nz"] < _FALLBACK_AFTER_S:
-                return None
-            return EnvelopeSample(t_s=now, nz=-float(msg.zacc) / GRAVITY_M_S2)
-        return None
+        return self._decoder.decode(kind, msg, now)
 
     def _fire(self, status: EnvelopeStatus, trigger: Any = None) -> None:
         with self._lock:

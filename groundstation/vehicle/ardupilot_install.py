@@ -21,7 +21,8 @@ from protocol.mavlink import mavlink
 
 from .errors import LinkLost, VehicleError
 
-__all__ = ["InstallReport", "install_player", "set_parameter", "MIN_HEAP_BYTES", "version_int"]
+__all__ = ["InstallReport", "install_player", "set_parameter", "read_parameter", "configure_player",
+           "parameter_differences", "MIN_HEAP_BYTES", "version_int"]
 
 #: Smallest SCR_HEAP_SIZE the player is installed with. Measured on the (64-bit) SITL: 138 kB in
 #: use idle (24 kB of it ArduPilot's own scripting state), up to 196 kB while verifying a 224 kB
@@ -86,6 +87,38 @@ def read_parameter(link: Any, name: str, *, target_system: int = 1, target_compo
         except TimeoutError:
             continue
     return None
+
+
+def parameter_differences(link: Any, wanted: dict[str, float], *, target_system: int = 1,
+                          target_component: int = 1, timeout_s: float = 1.0) -> dict[str, tuple[float, float | None]]:
+    """Parameters whose value on the autopilot is not ``wanted`` (name -> (wanted, actual or None)).
+
+    The autopilot stores REAL32: values are compared at float32 precision. ``None``: the
+    autopilot did not answer for that name (no such parameter: e.g. the player is not running).
+    """
+    out: dict[str, tuple[float, float | None]] = {}
+    for name, value in wanted.items():
+        actual = read_parameter(link, name, target_system=target_system, target_component=target_component,
+                                timeout_s=timeout_s, retries=2)
+        if actual is None or not math.isclose(actual, value, rel_tol=1e-6, abs_tol=1e-5):
+            out[name] = (value, actual)
+    return out
+
+
+def configure_player(link: Any, wanted: dict[str, float], *, target_system: int = 1, target_component: int = 1,
+                     log: Callable[[str], None] = lambda _: None) -> dict[str, float]:
+    """Set the player's ``HPG_`` parameters (an aircraft profile's) and read each one back.
+
+    Raises
+    ------
+    LinkLost, VehicleError
+        As :func:`set_parameter` (e.g. the player is not running, so its parameters do not exist).
+    """
+    done = {}
+    for name, value in wanted.items():
+        done[name] = set_parameter(link, name, value, target_system=target_system, target_component=target_component)
+        log(f"{name} = {value:g}")
+    return done
 
 
 def install_player(connect: Callable[[], Any], *, loop_rate_hz: int | None = 200,

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from ..envelope.rules import EnvelopeRules
 
-__all__ = ["CheckResult", "prestart_checks", "failed_checks"]
+__all__ = ["CheckResult", "prestart_checks", "failed_checks", "HOLD_ONLY"]
 
 
 @dataclass(frozen=True)
@@ -20,7 +20,13 @@ class CheckResult:
     detail: str
 
 
-def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Iterable[Any] = ()) -> list[CheckResult]:
+#: The project's SITL (HAP-alpha): a manoeuvre starts only in HOLD (custom_mode 0).
+HOLD_ONLY: Mapping[int, str] = {0: "HOLD"}
+
+
+def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Iterable[Any] = (),
+                    start_modes: Mapping[int, str] | None = None,
+                    mode_names: Mapping[int, str] | None = None) -> list[CheckResult]:
     """Check link, mode, airspeed band and steadiness, wings level, steady rates and alerts.
 
     Parameters
@@ -31,6 +37,11 @@ def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Itera
         Band, steadiness (``prestart_v_std_max_m_s``) and bank (``prestart_bank_max_deg``) limits.
     active_alerts : iterable of Alert (or str)
         Alerts the envelope watch holds now; any one fails ``no_alert``.
+    start_modes : mapping int -> str, optional
+        The autopilot modes (``HEARTBEAT.custom_mode`` -> name) in which a start is allowed;
+        default :data:`HOLD_ONLY` (the project's SITL). An aircraft profile gives its own.
+    mode_names : mapping int -> str, optional
+        Names of the other modes, for the message (default: the snapshot's own name).
 
     Returns
     -------
@@ -47,8 +58,18 @@ def prestart_checks(snapshot: Any, rules: EnvelopeRules, *, active_alerts: Itera
         results.append(CheckResult("link", ok, f"heartbeat {hb:.2f} s ago (limit {rules.heartbeat_timeout_s:.1f} s), "
                                    f"telemetry {tel:.2f} s ago (limit {rules.telemetry_timeout_s:.2f} s)"))
     mode = snapshot.custom_mode
-    results.append(CheckResult("mode", mode == 0, "vehicle in HOLD" if mode == 0 else
-                               f"vehicle mode {getattr(snapshot, 'mode_name', None) or mode}, needs HOLD (0)"))
+    allowed = HOLD_ONLY if start_modes is None else start_modes
+    if mode in allowed:
+        results.append(CheckResult("mode", True, f"vehicle in {allowed[mode]}"))
+    else:
+        if mode_names is not None and mode in mode_names:
+            name = mode_names[mode]
+        elif mode_names is not None:
+            name = mode if mode is None else f"MODE_{mode}"
+        else:
+            name = getattr(snapshot, "mode_name", None) or mode
+        wanted = ", ".join(f"{n} ({m})" for m, n in sorted(allowed.items()))
+        results.append(CheckResult("mode", False, f"vehicle mode {name}, needs {wanted}"))
     v = snapshot.v_tas_m_s
     if v is None:
         results.append(CheckResult("v_tas_band", False, "no V_TAS heard"))

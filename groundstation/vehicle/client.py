@@ -22,6 +22,7 @@ from protocol.mavlink import mavlink
 from protocol.player import Command
 
 from ..envelope.monitor import ChannelLocator
+from ..envelope.sources import TelemetrySources
 from .errors import REASON_TEXT, CommandRefused, LinkLost, VehicleError
 from .observer import VehicleObserver
 from .reports import UploadReport, VehicleSnapshot
@@ -94,6 +95,9 @@ class VehicleClient:
         Abort resend period (s).
     channels : ChannelLocator, optional
         Where V_TAS lives in DEBUG_FLOAT_ARRAY (default: the protocol's layout).
+    sources : TelemetrySources, optional
+        Where the snapshot's V_TAS comes from (default: the project's SITL; see an aircraft
+        profile's ``[telemetry]``).
     in_progress_limit_s : float
         Longest wait for a command the vehicle keeps answering with MAV_RESULT_IN_PROGRESS (s):
         while such acks keep coming the command is not resent.
@@ -102,7 +106,8 @@ class VehicleClient:
     def __init__(self, link: Any, *, target_system: int = 1, target_component: int = 1,
                  audit: Callable[..., Any] | None = None, command_timeout_s: float = 1.0,
                  command_retries: int = 3, abort_resend_s: float = 0.05,
-                 channels: ChannelLocator | None = None, in_progress_limit_s: float = 120.0) -> None:
+                 channels: ChannelLocator | None = None, in_progress_limit_s: float = 120.0,
+                 sources: TelemetrySources | None = None) -> None:
         self._link = link
         self.target_system = target_system
         self.target_component = target_component
@@ -123,7 +128,7 @@ class VehicleClient:
         self._abort_thread: threading.Thread | None = None
         self._rx_thread_ident: int | None = None
         self._closed = False
-        self._observer = VehicleObserver(target_component=target_component, channels=channels)
+        self._observer = VehicleObserver(target_component=target_component, channels=channels, sources=sources)
         self._unsubscribe = link.subscribe(self._on_message, types=(
             "COMMAND_ACK", "STATUSTEXT", "HEARTBEAT", "NAMED_VALUE_INT", "ATTITUDE", "VFR_HUD",
             "DEBUG_FLOAT_ARRAY"))

@@ -18,6 +18,7 @@ from protocol.mavlink import mavlink
 from protocol.player import NAMED_ABORT, NAMED_CRC, NAMED_INDEX, NAMED_STATE, PLAYER_STATES
 
 from ..envelope.monitor import ChannelLocator
+from ..envelope.sources import SourceDecoder, TelemetrySources
 from .errors import LinkLost
 from .reports import VehicleSnapshot
 
@@ -36,16 +37,19 @@ class VehicleObserver:
         The autopilot's component id (HEARTBEATs of other components are not the vehicle's).
     channels : ChannelLocator, optional
         Where V_TAS lives in DEBUG_FLOAT_ARRAY (default: the protocol's layout).
+    sources : TelemetrySources, optional
+        Where V_TAS and the bank come from (default: the project's SITL; an aircraft profile
+        names its own).
     """
 
-    def __init__(self, *, target_component: int = 1, channels: ChannelLocator | None = None) -> None:
+    def __init__(self, *, target_component: int = 1, channels: ChannelLocator | None = None,
+                 sources: TelemetrySources | None = None) -> None:
         self.target_component = target_component
-        self.channels = channels or ChannelLocator()
+        self._decoder = SourceDecoder(sources or TelemetrySources(), channels or ChannelLocator())
         self._hb_t: float | None = None
         self._custom_mode: int | None = None
         self._motors_armed: bool | None = None
         self._v_tas: deque[tuple[float, float]] = deque()
-        self._v_array_t = -math.inf
         self._phi_deg: float | None = None
         self._rates_deg_s: tuple[float, float, float] | None = None
         self._telemetry_t: float | None = None
@@ -72,14 +76,28 @@ class VehicleObserver:
             self._rates_deg_s = (math.degrees(msg.rollspeed), math.degrees(msg.pitchspeed),
                                  math.degrees(msg.yawspeed))
             self._telemetry_t = now
-        elif kind == "DEBUG_FLOAT_ARRAY":
-            loc = self.channels.v_tas
-            if loc is not None and msg.array_id == loc[0]:
-                self._v_array_t = now
-                self._add_v_tas(now, float(msg.data[loc[1]]))
-        elif kind == "VFR_HUD":
-            if now - self._v_array_t > 1.0:
-                self._add_v_tas(now, float(msg.airspeed))
+        elif kind in ("DEBUG_FLOAT_ARRAY", "VFR_HUD"):
+            sample = self._decoder.decode(kind, msg, now)
+            if sample is not None and sample.v_tas_m_s is not None:
+                self._add_v_tas(now, sample.v_tas_m_s)
+
+    @property
+    def channels(self) -> ChannelLocator:
+        """Where the engineering channels are (the vehicle's channel map, once read)."""
+        return self._decoder.channels
+
+    @channels.setter
+    def channels(self, locator: ChannelLocator) -> None:
+        self._decoder.channels = locator
+
+    @property
+    def sources(self) -> TelemetrySources:
+        """Where V_TAS comes from."""
+        return self._decoder.sources
+
+    @sources.setter
+    def sources(self, sources: TelemetrySources) -> None:
+        self._decoder = SourceDecoder(sources, self._decoder.channels)
 
     def _add_v_tas(self, now: float, v: float) -> None:
         if not math.isfinite(v):

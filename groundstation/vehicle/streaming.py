@@ -46,7 +46,8 @@ from protocol.mavlink import mavlink
 from ..envelope import EnvelopeMonitor, EnvelopeRules, EnvelopeStatus
 
 __all__ = ["StreamMap", "SurfaceOutput", "StreamMapError", "StreamPlan", "StreamResult",
-           "StreamingSession", "plan_stream", "load_stream_map", "SURFACES"]
+           "StreamingSession", "plan_stream", "load_stream_map", "SURFACES", "ServoEcho", "EchoServo",
+           "EchoResult"]
 
 log = logging.getLogger(__name__)
 
@@ -256,6 +257,8 @@ class StreamResult:
     abort_to_trim_s: float | None = None
     rows_skipped: int = 0
     lateness_s: list[float] = field(default_factory=list, repr=False)
+    #: (row index, monotonic ns when it was handed to the link) of every row sent, in order.
+    sent_ns: list[tuple[int, int]] = field(default_factory=list, repr=False)
 
 
 class StreamingSession:
@@ -357,7 +360,9 @@ class StreamingSession:
                     if self._stop.is_set():
                         break
                     self._link.send(messages[index])
-                    lateness.append((time.monotonic_ns() - due) / 1e9)
+                    sent_at = time.monotonic_ns()
+                    lateness.append((sent_at - due) / 1e9)
+                    result.sent_ns.append((index, sent_at))
                 result.rows_sent += 1
                 index += 1
             else:
@@ -418,3 +423,124 @@ def _sleep_until(deadline_ns: int, stop: threading.Event | None) -> bool:
                 time.sleep((remaining - 1_000_000) / 1e9)
         elif remaining > 500_000:
             time.sleep(0.0002)
+
+
+@dataclass(frozen=True)
+class EchoServo:
+    """Where the autopilot shows one streamed surface: SERVO_OUTPUT_RAW ``servo<n>_raw``.
+
+    ``pwm_trim + pwm_per_deg · deflection_deg`` is the servo PWM the autopilot should output
+    for a deflection (an aircraft profile's ``[outputs]`` servo side).
+    """
+
+    surface: str
+    servo: int
+    pwm_trim: float
+    pwm_per_deg: float
+
+
+@dataclass
+class EchoResult:
+    """RC_CHANNELS_OVERRIDE sent → SERVO_OUTPUT_RAW received showing it, per commanded step (s).
+
+    ``steps`` counts the rows that changed a servo by more than twice the tolerance;
+    ``matched`` those whose value was seen; ``latency_s`` one value per matched step.
+    """
+
+    steps: int = 0
+    matched: int = 0
+    latency_s: list[float] = field(default_factory=list)
+    servo_messages: int = 0
+
+    def percentile_ms(self, q: float) -> float | None:
+        """The ``q``-th percentile of the latencies, ms (None without matches)."""
+        if not self.latency_s:
+            return None
+        return float(np.percentile(np.asarray(self.latency_s), q)) * 1e3
+
+
+class ServoEcho:
+    """Watch SERVO_OUTPUT_RAW while a stream runs, to measure how soon each row reaches the servos.
+
+    Subscribe before :meth:`StreamingSession.run`, call :meth:`result` after it. A step's
+    latency is from the moment its row was handed to the link to the first SERVO_OUTPUT_RAW
+    received (monotonic time of this machine) whose servo is within ``tolerance_us`` of the
+    expected PWM; it includes the uplink, the autopilot's loop, the SERVO_OUTPUT_RAW stream
+    period and the downlink, so it is an upper bound of the command-to-servo delay by up to one
+    stream period.
+
+    Parameters
+    ----------
+    link : MessageLink
+    servos : sequence of EchoServo
+        The streamed surfaces as the autopilot's servo outputs show them.
+    target_system : int
+        The autopilot's system id.
+    tolerance_us : float
+        A servo value within this of the expected PWM shows the row (integer µs rounding of the
+        RC input and of the servo mixing: ±2 µs).
+    """
+
+    def __init__(self, link: Any, servos: "list[EchoServo] | tuple[EchoServo, ...]", *, target_system: int = 1,
+                 tolerance_us: float = 2.0) -> None:
+        self.servos = tuple(servos)
+        self.tolerance_us = tolerance_us
+        self._target_system = target_system
+        self._frames: list[tuple[int, tuple[int, ...]]] = []
+        self._lock = threading.Lock()
+        self._unsubscribe = link.subscribe(self._on_message, types=("SERVO_OUTPUT_RAW",))
+
+    def _on_message(self, received: Any) -> None:
+        msg = received.msg
+        if msg.get_srcSystem() != self._target_system or getattr(msg, "port", 0) != 0:
+            return
+        values = tuple(int(getattr(msg, f"servo{s.servo}_raw", 0) or 0) for s in self.servos)
+        with self._lock:
+            self._frames.append((time.monotonic_ns(), values))
+
+    def close(self) -> None:
+        """Stop listening (idempotent)."""
+        unsubscribe, self._unsubscribe = self._unsubscribe, None
+        if unsubscribe is not None:
+            unsubscribe()
+
+    def expected_pwm(self, plan: StreamPlan) -> np.ndarray:
+        """The servo PWM each plan row should produce, shape (n_samples, len(servos))."""
+        columns = []
+        outputs = {o.surface: (k, o) for k, o in enumerate(plan.stream_map.outputs)}
+        for servo in self.servos:
+            if servo.surface not in outputs:
+                raise StreamMapError(f"echo servo of the {servo.surface}, which the stream map does not move")
+            k, out = outputs[servo.surface]
+            deflection = (plan.outputs[:, k] - out.trim) / out.scale_per_deg
+            columns.append(servo.pwm_trim + servo.pwm_per_deg * deflection)
+        return np.column_stack(columns)
+
+    def result(self, plan: StreamPlan, stream: StreamResult) -> EchoResult:
+        """Latency of every step of ``stream`` (a finished run of ``plan``)."""
+        self.close()
+        with self._lock:
+            frames = list(self._frames)
+        expected = self.expected_pwm(plan)
+        out = EchoResult(servo_messages=len(frames))
+        previous: np.ndarray | None = None
+        times = [t for t, _ in frames]
+        sends = stream.sent_ns
+        for position, (index, sent_at) in enumerate(sends):
+            row = expected[index]
+            if previous is not None:
+                moved = np.abs(row - previous) > 2 * self.tolerance_us
+                if moved.any():
+                    out.steps += 1
+                    # the row is shown until a later row changes it: look until the next step is sent + 0.2 s
+                    horizon = sends[position + 1][1] + 200_000_000 if position + 1 < len(sends) else sent_at + 500_000_000
+                    start = int(np.searchsorted(times, sent_at))
+                    for t, values in frames[start:]:
+                        if t > horizon:
+                            break
+                        if all(abs(values[j] - row[j]) <= self.tolerance_us for j in np.flatnonzero(moved)):
+                            out.matched += 1
+                            out.latency_s.append((t - sent_at) / 1e9)
+                            break
+            previous = row
+        return out

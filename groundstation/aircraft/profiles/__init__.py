@@ -1,0 +1,1 @@
+"""The packaged aircraft profiles (TOML files, docs/aircraft.md): ``hap-alpha`` and ``arduplane-sitl``."""
