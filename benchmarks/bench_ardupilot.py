@@ -25,6 +25,15 @@ One SITL (fresh WORKDIR, free instance, SERIAL1), ``hapgs ardupilot install`` (S
    demand (HPG_REL_MS 500), and blended into FBWA (HPG_RCV_MODE 5, throttle stick at mid):
    peak pitch / roll excursion from the pre-start attitude in the 10 s after the release, and the
    settling time (last time pitch is > 3° off).
+5. *Streaming* (``hapgs stream``, the RC-override fallback, arduplane-sitl profile): ``--runs``
+   streams of each of three approved scaled manoeuvres in MANUAL through the real CLI on SERIAL2,
+   sending as 255/191 (SYSID_MYGCS stays 255), the bench's link holding the throttle by RC3
+   override; the CLI's servo echo: RC_CHANNELS_OVERRIDE handed to the link → first
+   SERVO_OUTPUT_RAW (100 Hz) received showing the servo value of each held step, and the rows'
+   send lateness.
+
+The bench's own link sends as the pilot's ground station (255, SYSID_MYGCS), so its throttle
+override counts; hapgs itself sends as 245 by default.
 """
 
 from __future__ import annotations
@@ -47,6 +56,7 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("MAVLINK20", "1")
 
 from groundstation.cli import main as hapgs_main  # noqa: E402
+from protocol.mavlink import PILOT_GCS_SYSTEM_ID  # noqa: E402
 from groundstation.vehicle import PLAYER_STATES, VehicleClient  # noqa: E402
 from tests.ardupilot.arduplane import MODE_CRUISE, Plane, bundle_missing_reason, start_sitl  # noqa: E402
 from tests.ardupilot.conftest import PLAYER_PARAMS  # noqa: E402
@@ -228,17 +238,17 @@ def attitude_after(p, t_ms, p0, r0, window_s=10.0):
 
 
 class ThrottleStick:
-    """RC_CHANNELS_OVERRIDE ch3 = 1500 at 5 Hz: the pilot's throttle, which FBWA needs (the SITL has
-    no RC input; its idle stick would make FBWA glide)."""
+    """RC_CHANNELS_OVERRIDE ch3 = ``pwm`` at 5 Hz: the pilot's throttle, which FBWA and MANUAL need (the
+    SITL has no RC input; its idle stick would make them glide)."""
 
-    def __init__(self, p):
-        self.p, self.stop = p, threading.Event()
+    def __init__(self, p, pwm=1500):
+        self.p, self.pwm, self.stop = p, pwm, threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
         from protocol.mavlink import mavlink
         while not self.stop.wait(0.2):
-            self.p.link.send(mavlink.MAVLink_rc_channels_override_message(1, 1, 65535, 65535, 1500, 65535,
+            self.p.link.send(mavlink.MAVLink_rc_channels_override_message(1, 1, 65535, 65535, self.pwm, 65535,
                                                                           65535, 65535, 65535, 65535))
 
     def __enter__(self):
@@ -281,11 +291,45 @@ def bench_handback(p, client, runs):
     return out
 
 
+def bench_stream(p, sitl, runs):
+    """hapgs stream as 255/191 (SYSID_MYGCS stays 255: the other way of docs/ardupilot.md), MANUAL,
+    the bench's link (255/190) holding the throttle."""
+    import subprocess
+
+    latencies, lateness, steps, seen = [], [], 0, 0
+    for _ in range(runs):
+        for manoeuvre in ("stab-doublet-up", "stab-13211-short-up", "rud-doublet-short-left"):
+            with ThrottleStick(p, pwm=1550):
+                p.set_mode(0)
+                proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "stream", manoeuvre, "--mavlink",
+                                       f"tcp:127.0.0.1:{sitl.serial2_port}", "--aircraft", "arduplane-sitl",
+                                       "--system-id", str(PILOT_GCS_SYSTEM_ID), "--component-id", "191", "--json"],
+                                      capture_output=True, text=True, timeout=90, cwd=REPO)
+                p.set_mode(MODE_CRUISE)
+            data = json.loads(proc.stdout)
+            latencies += data["echo"]["latency_s"]
+            lateness += data["lateness_s"]
+            steps += data["echo"]["steps"]
+            seen += data["echo"]["matched"]
+            print(manoeuvre, proc.returncode, data["completed"], data["abort_reason"], data["echo"]["matched"], "/", data["echo"]["steps"],
+                  [round(1e3 * x, 1) for x in data["echo"]["latency_s"]], flush=True)
+            recover(p)
+    ms = sorted(1e3 * x for x in latencies)
+    late = sorted(1e3 * x for x in lateness)
+
+    def pct(values, q):
+        return values[min(len(values) - 1, int(round(q / 100 * (len(values) - 1))))] if values else None
+
+    return dict(steps=steps, seen=seen, echo_ms=dict(p50=pct(ms, 50), p99=pct(ms, 99), min=ms[0] if ms else None,
+                                                     max=ms[-1] if ms else None),
+                send_lateness_ms=dict(p50=pct(late, 50), p99=pct(late, 99), max=late[-1] if late else None))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=4)
     ap.add_argument("--handback-runs", type=int, default=2, help="repeats of the moderate hand-back case")
-    ap.add_argument("--only", choices=("playback", "abort", "footprint", "handback"), action="append",
+    ap.add_argument("--only", choices=("playback", "abort", "footprint", "handback", "stream"), action="append",
                     help="run only these parts (repeatable; default all)")
     ap.add_argument("--json")
     args = ap.parse_args()
@@ -299,7 +343,7 @@ def main() -> int:
         t = time.monotonic()
         assert hapgs_main(["ardupilot", "install", "--mavlink", sitl.connection]) == 0
         result["install_s"] = time.monotonic() - t
-        p = Plane(sitl)
+        p = Plane(sitl, source_system=PILOT_GCS_SYSTEM_ID)
         p.streams(servo_hz=100)
         for k, v in {**PLAYER_PARAMS, "TKOFF_ALT": 100, "FLIGHT_OPTIONS": 8}.items():
             p.set_param(k, v)
@@ -310,7 +354,8 @@ def main() -> int:
         p.wait_steady()
         with VehicleClient(p.link) as client:
             parts = {"playback": lambda: bench_playback(p, client, args.runs), "abort": lambda: bench_abort(p, client, 3),
-                     "footprint": lambda: bench_footprint(p, client, sitl.pid), "handback": lambda: bench_handback(p, client, args.handback_runs)}
+                     "footprint": lambda: bench_footprint(p, client, sitl.pid), "handback": lambda: bench_handback(p, client, args.handback_runs),
+                     "stream": lambda: bench_stream(p, sitl, args.runs)}
             for part, run in parts.items():
                 if args.only and part not in args.only:
                     continue

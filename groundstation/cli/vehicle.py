@@ -51,6 +51,7 @@ def register(subparsers: Any) -> None:
     st.add_argument("--dry-run", action="store_true", help="validate and print the plan, send nothing")
     st.add_argument("--rules", help="JSON file of envelope rules overriding the aircraft profile's")
     st.add_argument("--no-checks", action="store_true", help="skip the pre-start checks (bench only)")
+    st.add_argument("--json", action="store_true", help="print the result as JSON (lateness and servo echo per row)")
     st.add_argument("--telemetry-hz", type=float, default=20.0,
                     help="ask the autopilot for VFR_HUD and ATTITUDE at this rate for the envelope "
                          "watch (MAV_CMD_SET_MESSAGE_INTERVAL) when the aircraft profile names no rates "
@@ -250,10 +251,14 @@ def _request_rates(client: Any, rates_hz: dict[str, float]) -> None:
 
 
 def _stream(args: argparse.Namespace) -> int:
+    import contextlib
+
     from groundstation.vehicle import LinkLost, VehicleError
 
+    args.json_out = sys.stdout  # --json: the JSON alone on stdout, the progress lines on stderr
     try:
-        return _stream_checked(args)
+        with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+            return _stream_checked(args)
     except (LinkLost, VehicleError) as exc:
         print(f"hapgs: error: {exc}", file=sys.stderr)
         return 1
@@ -336,12 +341,21 @@ def _stream_checked(args: argparse.Namespace) -> int:
         if echo is not None:
             echo.close()
         link.close()
+    if args.json:
+        print(json.dumps({
+            "manoeuvre_id": args.manoeuvre_id, "aircraft": aircraft.name, "completed": result.completed,
+            "aborted": result.aborted, "abort_reason": result.abort_reason, "rows_sent": result.rows_sent,
+            "n_samples": result.n_samples, "rows_skipped": result.rows_skipped, "lateness_s": result.lateness_s,
+            "echo": None if echo_result is None else {
+                "steps": echo_result.steps, "matched": echo_result.matched, "latency_s": echo_result.latency_s,
+                "servo_messages": echo_result.servo_messages, "hold_s": echo_result.hold_s}}), file=args.json_out)
+        return 0 if result.completed else 1
     outcome = "completed" if result.completed else f"ABORTED: {result.abort_reason}"
     print(f"stream {outcome}; {result.rows_sent}/{result.n_samples} rows, lateness p50 "
           f"{1e3 * result.lateness_p50_s:.2f} ms, p99 {1e3 * result.lateness_p99_s:.2f} ms")
     if echo_result is not None:
         if echo_result.matched:
-            print(f"servo echo: {echo_result.matched}/{echo_result.steps} steps seen in SERVO_OUTPUT_RAW, "
+            print(f"servo echo: {echo_result.matched}/{echo_result.steps} held steps seen in SERVO_OUTPUT_RAW, "
                   f"RC_CHANNELS_OVERRIDE sent -> servo output received p50 {echo_result.percentile_ms(50):.1f} ms, "
                   f"p99 {echo_result.percentile_ms(99):.1f} ms, max {1e3 * max(echo_result.latency_s):.1f} ms")
         else:

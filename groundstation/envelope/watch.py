@@ -70,6 +70,11 @@ class EnvelopeWatch:
         """Record a vehicle HEARTBEAT received at monotonic time ``t_s`` (s)."""
         self._last_heartbeat_s = t_s
 
+    @property
+    def last_heartbeat_s(self) -> float | None:
+        """Monotonic time of the last vehicle HEARTBEAT noted (None: none yet)."""
+        return self._last_heartbeat_s
+
     def update(self, sample: EnvelopeSample) -> EnvelopeStatus:
         """Add one sample and evaluate every rule at ``sample.t_s``.
 

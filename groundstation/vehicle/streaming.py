@@ -336,6 +336,13 @@ class StreamingSession:
         self._emit("stream_start", manoeuvre_id=plan.manoeuvre_id, mode=plan.stream_map.mode,
                    samples=plan.n_samples, rate_hz=plan.rate_hz)
         messages = [plan.message(row, **self._ids) for row in plan.outputs]
+        # a fresh monitor seeds its heartbeat from the link's newest HEARTBEAT, which on a shared
+        # link may be another ground station's (ArduPilot forwards them): wait for the vehicle's
+        # own, or arming would abort at once with "no vehicle heartbeat received"
+        deadline = time.monotonic() + self.rules.heartbeat_timeout_s
+        while self.monitor.watch.last_heartbeat_s is None and time.monotonic() < deadline:
+            if self._stop.wait(0.02):
+                break
         self.monitor.arm()
         t0 = time.monotonic_ns() + period_ns
         lateness = result.lateness_s
@@ -443,14 +450,17 @@ class EchoServo:
 class EchoResult:
     """RC_CHANNELS_OVERRIDE sent → SERVO_OUTPUT_RAW received showing it, per commanded step (s).
 
-    ``steps`` counts the rows that changed a servo by more than twice the tolerance;
-    ``matched`` those whose value was seen; ``latency_s`` one value per matched step.
+    A step is a row that moves a servo by more than twice the tolerance and is then held (within
+    the tolerance) for at least ``hold_s`` (the plateaus of a multistep, not the rows of a ramp,
+    which a 100 Hz SERVO_OUTPUT_RAW stream may never show). ``steps`` counts them, ``matched``
+    those whose value was seen, ``latency_s`` holds one value per matched step.
     """
 
     steps: int = 0
     matched: int = 0
     latency_s: list[float] = field(default_factory=list)
     servo_messages: int = 0
+    hold_s: float = 0.03
 
     def percentile_ms(self, q: float) -> float | None:
         """The ``q``-th percentile of the latencies, ms (None without matches)."""
@@ -516,31 +526,38 @@ class ServoEcho:
             columns.append(servo.pwm_trim + servo.pwm_per_deg * deflection)
         return np.column_stack(columns)
 
-    def result(self, plan: StreamPlan, stream: StreamResult) -> EchoResult:
-        """Latency of every step of ``stream`` (a finished run of ``plan``)."""
+    def result(self, plan: StreamPlan, stream: StreamResult, *, hold_s: float = 0.03,
+               window_s: float = 0.1) -> EchoResult:
+        """Latency of every step of ``stream`` (a finished run of ``plan``).
+
+        A step's value is looked for from its send until ``window_s`` after the row that ends
+        its hold was sent (a later row changes the servo again).
+        """
         self.close()
         with self._lock:
             frames = list(self._frames)
         expected = self.expected_pwm(plan)
-        out = EchoResult(servo_messages=len(frames))
-        previous: np.ndarray | None = None
+        out = EchoResult(servo_messages=len(frames), hold_s=hold_s)
         times = [t for t, _ in frames]
         sends = stream.sent_ns
-        for position, (index, sent_at) in enumerate(sends):
-            row = expected[index]
-            if previous is not None:
-                moved = np.abs(row - previous) > 2 * self.tolerance_us
-                if moved.any():
-                    out.steps += 1
-                    # the row is shown until a later row changes it: look until the next step is sent + 0.2 s
-                    horizon = sends[position + 1][1] + 200_000_000 if position + 1 < len(sends) else sent_at + 500_000_000
-                    start = int(np.searchsorted(times, sent_at))
-                    for t, values in frames[start:]:
-                        if t > horizon:
-                            break
-                        if all(abs(values[j] - row[j]) <= self.tolerance_us for j in np.flatnonzero(moved)):
-                            out.matched += 1
-                            out.latency_s.append((t - sent_at) / 1e9)
-                            break
-            previous = row
+        tol = self.tolerance_us
+        end_ns = sends[-1][1] + int(window_s * 1e9) if sends else 0
+        for position in range(1, len(sends)):
+            index, sent_at = sends[position]
+            row, previous = expected[index], expected[sends[position - 1][0]]
+            moved = np.abs(row - previous) > 2 * tol
+            if not moved.any():
+                continue
+            until = next((t for i, t in sends[position + 1:] if np.any(np.abs(expected[i] - row) > tol)), end_ns)
+            if (until - sent_at) / 1e9 < hold_s:
+                continue  # a ramp row: on the servos for less than hold_s
+            out.steps += 1
+            horizon = until + int(window_s * 1e9)
+            for t, values in frames[int(np.searchsorted(times, sent_at)):]:
+                if t > horizon:
+                    break
+                if all(abs(values[j] - row[j]) <= tol for j in np.flatnonzero(moved)):
+                    out.matched += 1
+                    out.latency_s.append((t - sent_at) / 1e9)
+                    break
         return out

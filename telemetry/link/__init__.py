@@ -13,12 +13,14 @@ clock       vehicle clock offset (boot time, TIMESYNC)
 sequence    per-sender sequence gaps, duplicates, reordering
 stats       :class:`LinkStats` snapshot
 pending     :class:`PendingMessage` / :class:`LinkTimeout` (waiting for a reply)
+forward     :class:`Forwarder` (relay the vehicle to other ground stations and back)
 
 This sub-room imports only ``protocol`` and itself.
 """
 
 from telemetry.link.api import MessageLink, ReceivedMessage, Unsubscribe
 from telemetry.link.clock import ClockOffset
+from telemetry.link.forward import Forwarder, ForwardStats
 from telemetry.link.link import MavlinkLink, open_link
 from telemetry.link.pending import LinkTimeout, PendingMessage
 from telemetry.link.stats import LinkStats, SourceStats
@@ -39,4 +41,6 @@ __all__ = [
     "LinkStats",
     "SourceStats",
     "ClockOffset",
+    "Forwarder",
+    "ForwardStats",
 ]

@@ -87,6 +87,15 @@ class SitlInstance:
         return 5762 + 10 * self.instance
 
     @property
+    def serial2_port(self) -> int:
+        return 5763 + 10 * self.instance
+
+    @property
+    def serial2_connection(self) -> str:
+        """SERIAL2 (TCP 5763 + 10·I), for a second client beside the tests' own on SERIAL1."""
+        return f"tcp:127.0.0.1:{self.serial2_port}"
+
+    @property
     def connection(self) -> str:
         """pymavlink-style connection string of SERIAL1 (the safe one for clients)."""
         return f"tcp:127.0.0.1:{self.serial1_port}"
@@ -140,11 +149,15 @@ class Plane:
     """Test-side control of an ArduPlane over the project's MAVLink link (SERIAL1).
 
     Keeps the latest HEARTBEAT, ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, SYS_STATUS and a log of
-    STATUSTEXT, SERVO_OUTPUT_RAW and NAMED_VALUE_INT messages (vehicle time stamps).
+    STATUSTEXT, SERVO_OUTPUT_RAW and NAMED_VALUE_INT messages (vehicle time stamps). It sends as
+    hapgs does (``protocol.mavlink.GCS_SYSTEM_ID``) unless ``source_system`` says otherwise (the
+    pilot's ground station is 255 = ArduPilot's SYSID_MYGCS, the only one whose RC override counts).
     """
 
-    def __init__(self, sitl: SitlInstance, *, heartbeat_hz: float | None = None) -> None:
+    def __init__(self, sitl: SitlInstance, *, heartbeat_hz: float | None = None,
+                 source_system: int | None = None) -> None:
         self.sitl = sitl
+        self.source_system = source_system
         self.heartbeat_hz = heartbeat_hz or max(2.0, 2.0 * sitl.speedup)
         self.lock = threading.Lock()
         self.latest: dict[str, Any] = {}
@@ -162,7 +175,8 @@ class Plane:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                link = open_link(self.sitl.connection)
+                link = (open_link(self.sitl.connection) if self.source_system is None
+                        else open_link(self.sitl.connection, source_system=self.source_system))
                 break
             except OSError:
                 if time.monotonic() > deadline:
