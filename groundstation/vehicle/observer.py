@@ -38,8 +38,7 @@ class VehicleObserver:
     channels : ChannelLocator, optional
         Where V_TAS lives in DEBUG_FLOAT_ARRAY (default: the protocol's layout).
     sources : TelemetrySources, optional
-        Where V_TAS and the bank come from (default: the project's SITL; an aircraft profile
-        names its own).
+        Where V_TAS comes from (default: the project's SITL; an aircraft profile names its own).
     """
 
     def __init__(self, *, target_component: int = 1, channels: ChannelLocator | None = None,
