@@ -30,7 +30,9 @@ __all__ = [
     "ChannelDef",
     "ArrayDef",
     "ChannelMap",
+    "ServoOutput",
     "STANDARD_CHANNELS",
+    "eas_to_tas_isa",
 ]
 
 _PWM_TRIM_US = 1500.0
@@ -74,6 +76,11 @@ STANDARD_CHANNELS: Mapping[str, tuple[tuple[str, str, float, float, str], ...]] 
         ("hud.heading", "heading", 1.0, 0.0, "deg"), ("hud.throttle", "throttle", 1.0, 0.0, "%"),
         ("hud.alt", "alt", 1.0, 0.0, "m"), ("hud.climb", "climb", 1.0, 0.0, "m/s"),
     ),
+    "SCALED_IMU": (  # ArduPilot's first IMU: mG and mrad/s
+        ("imu1.ax", "xacc", 9.80665e-3, 0.0, "m/s^2"), ("imu1.ay", "yacc", 9.80665e-3, 0.0, "m/s^2"),
+        ("imu1.az", "zacc", 9.80665e-3, 0.0, "m/s^2"), ("imu1.p", "xgyro", 1e-3, 0.0, "rad/s"),
+        ("imu1.q", "ygyro", 1e-3, 0.0, "rad/s"), ("imu1.r", "zgyro", 1e-3, 0.0, "rad/s"),
+    ),
     "HIGHRES_IMU": (
         ("imu.ax", "xacc", 1.0, 0.0, "m/s^2"), ("imu.ay", "yacc", 1.0, 0.0, "m/s^2"),
         ("imu.az", "zacc", 1.0, 0.0, "m/s^2"), ("imu.p", "xgyro", 1.0, 0.0, "rad/s"),
@@ -108,22 +115,82 @@ _PROTOCOL_ARRAYS = (
 )
 
 
-class ChannelMap:
-    """Decodes messages into ``{channel: value}``; build with :meth:`from_json`."""
+_SURFACES = ("stabiliser", "aileron", "rudder")
+_RHO0_KG_M3 = 1.225
 
-    def __init__(self, arrays: Sequence[ArrayDef], *, surface_limits_deg: Mapping[str, float] | None = None) -> None:
+
+def eas_to_tas_isa(eas_m_s: float, altitude_m: float) -> float:
+    """True airspeed from equivalent airspeed by the ISA troposphere density at ``altitude_m`` (m AMSL).
+
+    The same formula as ``groundstation.envelope.isa_eas_to_tas`` (this room imports no other;
+    a test keeps them equal).
+
+    >>> round(eas_to_tas_isa(22.0, 697.0), 2)
+    22.75
+    """
+    h = min(max(float(altitude_m), 0.0), 11_000.0)
+    return eas_m_s * math.sqrt(_RHO0_KG_M3 / (_RHO0_KG_M3 * (1.0 - 2.25577e-5 * h) ** 4.2559))
+
+
+@dataclass(frozen=True, slots=True)
+class ServoOutput:
+    """Where one surface shows in SERVO_OUTPUT_RAW: ``servo<servo>_raw``, deflection =
+    (PWM − ``pwm_trim``) / ``pwm_per_deg`` deg (an aircraft profile's ``[outputs]``)."""
+
+    surface: str
+    servo: int
+    pwm_trim: float
+    pwm_per_deg: float
+
+
+class ChannelMap:
+    """Decodes messages into ``{channel: value}``; build with :meth:`from_json`.
+
+    Parameters
+    ----------
+    arrays : sequence of ArrayDef
+        The vehicle's DEBUG_FLOAT_ARRAY layouts (none for an autopilot that publishes no
+        engineering channels, e.g. ArduPilot: their channels are then absent, not empty).
+    surface_limits_deg : mapping, optional
+        Position limits of the project's SITL servo scaling (±500 µs at ± the limit).
+    servo_outputs : sequence of ServoOutput, optional
+        The aircraft's SERVO_OUTPUT_RAW mapping; default the project's SITL (servo1..3).
+    airspeed : {"tas", "eas"}
+        What VFR_HUD.airspeed is. ``"eas"`` (ArduPilot) adds the channel ``hud.v_tas``: true
+        airspeed by the ISA density at VFR_HUD.alt.
+    """
+
+    def __init__(self, arrays: Sequence[ArrayDef], *, surface_limits_deg: Mapping[str, float] | None = None,
+                 servo_outputs: Sequence[ServoOutput] | None = None, airspeed: str = "tas") -> None:
         self.arrays: dict[int, ArrayDef] = {a.array_id: a for a in arrays}
         self.surface_limits_deg = dict({"stabiliser": 15.0, "aileron": 15.0, "rudder": 15.0}, **(surface_limits_deg or {}))
+        if airspeed not in ("tas", "eas"):
+            raise ChannelMapError(f"channel map 'airspeed' must be 'tas' or 'eas', got {airspeed!r}")
+        self.airspeed = airspeed
+        self.servo_outputs: tuple[ServoOutput, ...] | None = None if servo_outputs is None else tuple(servo_outputs)
         self._array_index = {a.array_id: tuple((c.index, c.name) for c in a.channels) for a in arrays}
         self._units = {c.name: c.unit for a in arrays for c in a.channels}
-        for rows in STANDARD_CHANNELS.values():
+        for kind, rows in STANDARD_CHANNELS.items():
+            if kind == "SERVO_OUTPUT_RAW" and self.servo_outputs is not None:
+                continue
             self._units.update({name: unit for name, _f, _s, _o, unit in rows})
-        self._units.update({name: "deg" for name, _f, _s in _SERVO_DEG})
+        if self.servo_outputs is None:
+            self._units.update({name: "deg" for name, _f, _s in _SERVO_DEG})
+        else:
+            for out in self.servo_outputs:
+                self._units.update({f"servo.{out.surface}": "deg", f"servo.{out.surface}_pwm": "us"})
+        if airspeed == "eas":
+            self._units["hud.v_tas"] = "m/s"
 
     # ------------------------------------------------------------------ building
     @classmethod
     def from_json(cls, data: bytes | str) -> "ChannelMap":
-        """Parse the vehicle's channel map JSON (raises :class:`ChannelMapError`)."""
+        """Parse the vehicle's channel map JSON (raises :class:`ChannelMapError`).
+
+        Besides the vehicle's ``arrays`` it may hold the ground station's additions from the
+        aircraft profile: ``servo_outputs`` (a list of ``{"surface", "servo", "pwm_trim",
+        "pwm_per_deg"}``) and ``airspeed`` (``"tas"`` or ``"eas"``).
+        """
         try:
             doc = json.loads(data)
         except (ValueError, UnicodeDecodeError) as exc:
@@ -139,7 +206,15 @@ class ChannelMap:
         names = [c.name for a in arrays for c in a.channels]
         if len(set(names)) != len(names):
             raise ChannelMapError("channel map repeats a channel name")
-        return cls(arrays)
+        servo_outputs = None
+        if doc.get("servo_outputs") is not None:
+            servo_outputs = _parse_servo_outputs(doc["servo_outputs"])
+        return cls(arrays, servo_outputs=servo_outputs, airspeed=doc.get("airspeed", "tas"))
+
+    @classmethod
+    def for_autopilot(cls, servo_outputs: Sequence[ServoOutput], *, airspeed: str = "eas") -> "ChannelMap":
+        """A map for an autopilot without engineering arrays (ArduPilot): standard messages only."""
+        return cls([], servo_outputs=servo_outputs, airspeed=airspeed)
 
     @classmethod
     def from_arrays(cls, specs: Sequence[Any]) -> "ChannelMap":
@@ -158,11 +233,17 @@ class ChannelMap:
         ])
 
     def to_json(self) -> bytes:
-        """Serialise back to the protocol's JSON format."""
-        return json.dumps({"version": 1, "arrays": [
+        """Serialise back to the protocol's JSON format (with the ground station's additions, if any)."""
+        doc: dict[str, Any] = {"version": 1, "arrays": [
             {"array_id": a.array_id, "name": a.name, "channels": [
                 {"index": c.index, "name": c.name, "unit": c.unit, "location_m": list(c.location_m), "description": c.description}
-                for c in a.channels]} for a in self.arrays.values()]}).encode()
+                for c in a.channels]} for a in self.arrays.values()]}
+        if self.servo_outputs is not None:
+            doc["servo_outputs"] = [{"surface": o.surface, "servo": o.servo, "pwm_trim": o.pwm_trim,
+                                     "pwm_per_deg": o.pwm_per_deg} for o in self.servo_outputs]
+        if self.airspeed != "tas":
+            doc["airspeed"] = self.airspeed
+        return json.dumps(doc).encode()
 
     # ------------------------------------------------------------------ use
     def unit(self, channel: str) -> str:
@@ -191,20 +272,55 @@ class ChannelMap:
                 return None
             data = msg.data
             return {channel: float(data[index]) for index, channel in layout if index < len(data)}
+        return self.standard_values(name, msg)
+
+    def standard_values(self, name: str, msg: Any) -> dict[str, float] | None:
+        """``{channel: value}`` of a standard message ``name`` (any object with its fields), or None."""
         rows = STANDARD_CHANNELS.get(name)
         if rows is None:
             return None
+        if name == "SERVO_OUTPUT_RAW" and self.servo_outputs is not None:
+            values = {}
+            for out in self.servo_outputs:
+                pwm = getattr(msg, f"servo{out.servo}_raw", 0)
+                values[f"servo.{out.surface}_pwm"] = float(pwm) if pwm else math.nan
+                values[f"servo.{out.surface}"] = (pwm - out.pwm_trim) / out.pwm_per_deg if pwm else math.nan
+            return values
         values = {channel: getattr(msg, field) * scale + offset for channel, field, scale, offset, _u in rows}
         if name == "SERVO_OUTPUT_RAW":
             for channel, field, surface in _SERVO_DEG:
                 pwm = getattr(msg, field)
                 values[channel] = (pwm - _PWM_TRIM_US) / _PWM_HALF_RANGE_US * self.surface_limits_deg[surface] if pwm else math.nan
+        elif name == "VFR_HUD" and self.airspeed == "eas":
+            values["hud.v_tas"] = eas_to_tas_isa(float(msg.airspeed), float(msg.alt))
         return values
 
     @property
     def message_types(self) -> tuple[str, ...]:
         """The MAVLink message names this map turns into channels."""
         return ("DEBUG_FLOAT_ARRAY", *STANDARD_CHANNELS)
+
+
+def _parse_servo_outputs(raw: Any) -> tuple[ServoOutput, ...]:
+    if not isinstance(raw, list):
+        raise ChannelMapError("channel map servo_outputs must be a list")
+    outputs = []
+    for i, item in enumerate(raw):
+        where = f"servo_outputs[{i}]"
+        if not isinstance(item, dict) or set(item) != {"surface", "servo", "pwm_trim", "pwm_per_deg"}:
+            raise ChannelMapError(f"{where} must be an object with surface, servo, pwm_trim, pwm_per_deg")
+        if item["surface"] not in _SURFACES:
+            raise ChannelMapError(f"{where}.surface must be one of {', '.join(_SURFACES)}, got {item['surface']!r}")
+        if not isinstance(item["servo"], int) or not 1 <= item["servo"] <= 16:
+            raise ChannelMapError(f"{where}.servo must be an integer 1..16, got {item['servo']!r}")
+        for key in ("pwm_trim", "pwm_per_deg"):
+            value = item[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ChannelMapError(f"{where}.{key} must be a finite number, got {value!r}")
+        if item["pwm_per_deg"] == 0:
+            raise ChannelMapError(f"{where}.pwm_per_deg must not be 0")
+        outputs.append(ServoOutput(item["surface"], item["servo"], float(item["pwm_trim"]), float(item["pwm_per_deg"])))
+    return tuple(outputs)
 
 
 def _parse_array(position: int, raw: Any) -> ArrayDef:

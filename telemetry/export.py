@@ -16,7 +16,12 @@ at ``rate_hz``. Columns follow the paper's section 6 (Eq. 9):
 
 The summary table has one row per manoeuvre: status, duration, peak |u| per surface, V_TAS
 range and its margins to the Table 4 envelope (V_S 6.5, V_O,min 9.1, V_O,max 11.0, V_NE 14.5
-m/s), time outside the operating envelope, peak |p|, |q|, |r|, |Φ|, α, β and load factor.
+m/s; or the aircraft's, when the recording's ``aircraft`` metadata names its speeds), time
+outside the operating envelope, peak |p|, |q|, |r|, |Φ|, α, β and load factor.
+
+A column whose every candidate channel the recording's channel map cannot produce (an
+autopilot that publishes no air-data angles, no engineering arrays) is left out of the slices,
+not filled with empty values: only what the vehicle measured is exported.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ import numpy as np
 from telemetry.recording.reading import ChannelSeries, FlownManoeuvre, Recording
 from telemetry.recording.errors import ManoeuvreNotFound, RecordingError
 
-__all__ = ["export_recording", "ExportResult", "SliceTable", "U_COLUMNS", "Z_COLUMNS", "SPEED_ENVELOPE_M_S", "resample"]
+__all__ = ["export_recording", "ExportResult", "SliceTable", "U_COLUMNS", "Z_COLUMNS", "SPEED_ENVELOPE_M_S", "resample",
+           "speed_envelope"]
 
 SPEED_ENVELOPE_M_S = {"V_S": 6.5, "V_O_min": 9.1, "V_O_max": 11.0, "V_NE": 14.5}  # paper Table 4
 # column -> candidate channels, best first
@@ -41,7 +47,7 @@ U_COLUMNS = {
     "u_rudder_deg": ("surf.act_rudder", "servo.rudder", "surf.cmd_rudder"),
 }
 Z_COLUMNS = {
-    "z_v_tas_m_s": ("air.v_tas", "fhp.v_tas", "hud.airspeed"),
+    "z_v_tas_m_s": ("air.v_tas", "fhp.v_tas", "hud.v_tas", "hud.airspeed"),
     "z_alpha_rad": ("air.alpha", "fhp.alpha"),
     "z_beta_rad": ("air.beta", "fhp.beta"),
     "z_p_rad_s": ("att.p", "imu.p"),
@@ -49,9 +55,9 @@ Z_COLUMNS = {
     "z_r_rad_s": ("att.r", "imu.r"),
     "z_phi_rad": ("att.phi",),
     "z_theta_rad": ("att.theta",),
-    "z_ax_m_s2": ("air.ax", "imu.ax"),
-    "z_ay_m_s2": ("air.ay", "imu.ay"),
-    "z_az_m_s2": ("air.az", "imu.az"),
+    "z_ax_m_s2": ("air.ax", "imu.ax", "imu1.ax"),
+    "z_ay_m_s2": ("air.ay", "imu.ay", "imu1.ay"),
+    "z_az_m_s2": ("air.az", "imu.az", "imu1.az"),
 }
 # a z column's channel in one of these units is converted to SI: unit -> (SI unit, factor)
 _Z_TO_SI = {"deg": ("rad", np.pi / 180.0), "deg/s": ("rad/s", np.pi / 180.0)}
@@ -137,6 +143,7 @@ def export_recording(
                 raise ManoeuvreNotFound(f"manoeuvre {manoeuvre_id!r} was not flown in {recording}; flown: {', '.join(known)}")
             flown = selected
         slices, files, rows = [], [], []
+        envelope = speed_envelope(rec)
         for done, man in enumerate(flown):
             if progress is not None:
                 progress(done, len(flown), f"{man.manoeuvre_id} ({man.status}, {man.duration_s:.1f} s)")
@@ -144,7 +151,7 @@ def export_recording(
             end = man.end_ns + int(post_s * 1e9)
             table = _slice_table(rec, man, start, end, rate_hz)
             slices.append(table)
-            rows.append(_peaks(table))
+            rows.append(_peaks(table, envelope))
             stem = f"{man.index:02d}_{_safe(man.manoeuvre_id)}"
             if fmt == "csv":
                 files.append(_write_csv(out / f"{stem}.csv", table))
@@ -158,6 +165,17 @@ def export_recording(
     return ExportResult(tuple(slices), tuple(files), summary_path, tuple(rows))
 
 
+def speed_envelope(rec: Recording) -> dict[str, float]:
+    """The recording's aircraft speeds (``aircraft`` metadata: v_s_m_s ... v_ne_m_s), else Table 4."""
+    aircraft = rec.metadata().get("aircraft", {})
+    keys = {"V_S": "v_s_m_s", "V_O_min": "v_o_min_m_s", "V_O_max": "v_o_max_m_s", "V_NE": "v_ne_m_s"}
+    try:
+        speeds = {name: float(aircraft[key]) for name, key in keys.items()}
+    except (KeyError, TypeError, ValueError):
+        return dict(SPEED_ENVELOPE_M_S)
+    return speeds
+
+
 def _slice_table(rec: Recording, man: FlownManoeuvre, start_ns: int, end_ns: int, rate_hz: float) -> SliceTable:
     margin_ns = 500_000_000  # read a little beyond the window so interpolation has neighbours at both edges
     series = rec.read_channels(start_ns - margin_ns, end_ns + margin_ns)
@@ -168,7 +186,10 @@ def _slice_table(rec: Recording, man: FlownManoeuvre, start_ns: int, end_ns: int
     units: dict[str, str] = {}
     sources: dict[str, str] = {}
     used = set()
+    producible = set(rec.channel_map.units)
     for column, candidates in {**U_COLUMNS, **Z_COLUMNS}.items():
+        if not producible.intersection(candidates):
+            continue  # the vehicle cannot publish it: absent, not an empty column
         for channel in candidates:
             if channel in series and series[channel].time_ns.size:
                 columns[column] = resample(series[channel], t_ns)
@@ -196,21 +217,22 @@ def _slice_table(rec: Recording, man: FlownManoeuvre, start_ns: int, end_ns: int
     return SliceTable(man, t_s, columns, units, sources)
 
 
-def _peaks(table: SliceTable) -> dict[str, object]:
+def _peaks(table: SliceTable, envelope: dict[str, float] | None = None) -> dict[str, object]:
     man = table.manoeuvre
+    nan = np.full(table.t_s.shape, np.nan)
     inside = (table.t_s >= 0) & (table.t_s <= man.duration_s)
 
     def peak_abs(column: str) -> float:
-        values = table.columns[column][inside]
+        values = table.columns.get(column, nan)[inside]
         return float(np.nanmax(np.abs(values))) if np.any(np.isfinite(values)) else float("nan")
 
     def extreme(column: str, fn: Callable[..., float]) -> float:
-        values = table.columns[column][inside]
+        values = table.columns.get(column, nan)[inside]
         return float(fn(values)) if np.any(np.isfinite(values)) else float("nan")
 
-    v = table.columns["z_v_tas_m_s"][inside]
+    v = table.columns.get("z_v_tas_m_s", nan)[inside]
     dt = float(table.t_s[1] - table.t_s[0]) if table.t_s.size > 1 else 0.0
-    env = SPEED_ENVELOPE_M_S
+    env = envelope or SPEED_ENVELOPE_M_S
     outside = np.isfinite(v) & ((v < env["V_O_min"]) | (v > env["V_O_max"]))
     v_min, v_max = extreme("z_v_tas_m_s", np.nanmin), extreme("z_v_tas_m_s", np.nanmax)
     row: dict[str, object] = {

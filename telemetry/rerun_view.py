@@ -10,8 +10,10 @@ channel), so the viewer keeps up with 100 Hz on dozens of channels. Entities:
 
 - ``channels/<group>/<name>`` every engineering channel (``fhp.v_tas`` → ``channels/fhp/v_tas``)
 - ``speed/v_tas`` with reference lines ``speed/V_S``, ``speed/V_O_min``, ``speed/V_O_max``,
-  ``speed/V_NE`` (Table 4)
-- ``surfaces/<surface>/cmd`` and ``/act``: commanded vs measured deflections, deg
+  ``speed/V_NE`` (Table 4, or the aircraft's: ``speed_envelope_m_s``)
+- ``surfaces/<surface>/cmd`` and ``/act``: commanded vs measured deflections, deg (engineering
+  channels); ``surfaces/<surface>/servo``: the servo output (SERVO_OUTPUT_RAW through the
+  aircraft's mapping). A channel the vehicle does not publish is not shown at all.
 - ``aircraft``: attitude (Transform3D) with a wing whose tips bend with the measured
   structural response; ``events``: manoeuvre phases, commands and alerts as a TextLog
 
@@ -40,7 +42,7 @@ import numpy as np
 __all__ = ["RerunMode", "RerunModeError", "RerunView", "parse_rerun_mode", "SPEED_ENVELOPE_M_S"]
 
 SPEED_ENVELOPE_M_S = {"V_S": 6.5, "V_O_min": 9.1, "V_O_max": 11.0, "V_NE": 14.5}  # paper Table 4
-_SPEED_CHANNELS = ("air.v_tas", "fhp.v_tas")
+_SPEED_CHANNELS = ("air.v_tas", "fhp.v_tas", "hud.v_tas")  # true airspeed; hud.v_tas from an EAS VFR_HUD
 _SURFACES = ("stabiliser", "aileron", "rudder")
 _LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR", "fatal": "CRITICAL"}
 _log = logging.getLogger(__name__)
@@ -112,15 +114,19 @@ class RerunView:
         How often buffered samples are sent, s.
     units : mapping, optional
         Channel name → unit, shown in the series names.
+    speed_envelope_m_s : mapping, optional
+        ``V_S``, ``V_O_min``, ``V_O_max``, ``V_NE`` reference lines, m/s (default Table 4;
+        an aircraft profile's envelope for another aircraft).
     """
 
     def __init__(self, mode: RerunMode, *, application_id: str = "hapgs", batch_interval_s: float = 0.1,
-                 units: Mapping[str, str] | None = None) -> None:
+                 units: Mapping[str, str] | None = None, speed_envelope_m_s: Mapping[str, float] | None = None) -> None:
         import rerun as rr
 
         self._rr = rr
         self.mode = mode
         self.units = dict(units or {})
+        self.speed_envelope_m_s = dict(speed_envelope_m_s or SPEED_ENVELOPE_M_S)
         self._rec = rr.RecordingStream(application_id, recording_id=f"hapgs-{time.time_ns()}")
         self._server: subprocess.Popen[bytes] | None = None
         self.where = self._connect(mode)
@@ -239,12 +245,15 @@ class RerunView:
                 rr.log(entity, rr.SeriesLines(names=[f"{name} ({unit})" if unit else name]), static=True, recording=rec)
             rr.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=v), recording=rec)
             sent += v.size
-            if name in _SPEED_CHANNELS and (name == "air.v_tas" or "air.v_tas" not in times):
+            if name in _SPEED_CHANNELS and _SPEED_CHANNELS.index(name) == min(
+                    _SPEED_CHANNELS.index(c) for c in _SPEED_CHANNELS if c in times):
                 rr.send_columns("speed/v_tas", indexes=index, columns=rr.Scalars.columns(scalars=v), recording=rec)
-                for line, value in SPEED_ENVELOPE_M_S.items():
+                for line, value in self.speed_envelope_m_s.items():
                     rr.send_columns(f"speed/{line}", indexes=index, columns=rr.Scalars.columns(scalars=np.full(v.size, value)), recording=rec)
             if name.startswith("surf.cmd_") or name.startswith("surf.act_"):
                 rr.send_columns(f"surfaces/{name[9:]}/{name[5:8]}", indexes=index, columns=rr.Scalars.columns(scalars=v), recording=rec)
+            elif name.startswith("servo.") and name[6:] in _SURFACES:
+                rr.send_columns(f"surfaces/{name[6:]}/servo", indexes=index, columns=rr.Scalars.columns(scalars=v), recording=rec)
             if name.startswith("struct.") and v.size:
                 self._wing_bend = float(np.clip(np.nanmean(v) * 1e-3, -3.0, 3.0))
         if attitude:

@@ -39,8 +39,6 @@ from telemetry.recording.recover import MCAP_MAGIC
 __all__ = ["Recording", "FlownManoeuvre", "Event", "ChannelSeries"]
 
 _BOOT_TIME_LIMIT_NS = 10**18  # larger vehicle times are Unix time_usec, not time since boot
-_SERVO = {"servo1_raw": ("servo.stabiliser", "stabiliser"), "servo2_raw": ("servo.aileron", "aileron"),
-          "servo3_raw": ("servo.rudder", "rudder")}
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,9 +205,8 @@ class Recording:
         vtimes: dict[str, list[int]] = defaultdict(list)
         values: dict[str, list[float]] = defaultdict(list)
         units = self.channel_map.units
-        limits = self.channel_map.surface_limits_deg
         offsets: list[int] = []
-        for topic, log_time, vehicle_ns, pairs in self._iter_channel_values(topics, start_ns, end_ns, limits):
+        for topic, log_time, vehicle_ns, pairs in self._iter_channel_values(topics, start_ns, end_ns):
             if vehicle_ns:
                 offsets.append(log_time - vehicle_ns)
             for name, value in pairs:
@@ -227,8 +224,8 @@ class Recording:
             out[name] = ChannelSeries(name, units.get(name, ""), t[order], np.asarray(values[name], dtype=np.float64)[order])
         return out
 
-    def _iter_channel_values(self, topics: list[str], start_ns: int | None, end_ns: int | None,
-                             limits: dict[str, float]) -> Iterator[tuple[str, int, int, list[tuple[str, float]]]]:
+    def _iter_channel_values(self, topics: list[str], start_ns: int | None,
+                             end_ns: int | None) -> Iterator[tuple[str, int, int, list[tuple[str, float]]]]:
         field_maps: dict[int, dict[str, str]] = {}
         decoders, channels = {}, {}
         for topic in topics:
@@ -249,12 +246,7 @@ class Recording:
                 yield topic, log_time, vehicle_ns if vehicle_ns < _BOOT_TIME_LIMIT_NS else 0, pairs
                 continue
             name = topic[len("/mavlink/"):]
-            rows = STANDARD_CHANNELS[name]
-            pairs = [(ch, getattr(decoded, field) * scale + off) for ch, field, scale, off, _u in rows]
-            if name == "SERVO_OUTPUT_RAW":
-                for field, (ch, surface) in _SERVO.items():
-                    pwm = getattr(decoded, field)
-                    pairs.append((ch, (pwm - 1500.0) / 500.0 * limits[surface] if pwm else float("nan")))
+            pairs = list((self.channel_map.standard_values(name, decoded) or {}).items())
             vehicle = getattr(decoded, "time_boot_ms", None)
             vehicle_ns = vehicle * 1_000_000 if vehicle is not None else getattr(decoded, "time_usec", 0) * 1000
             yield topic, log_time, int(vehicle_ns) if vehicle_ns < _BOOT_TIME_LIMIT_NS else 0, pairs
