@@ -41,6 +41,18 @@ class SafetyConfig:
     ordinary_nice : int or None
         The CPU priority (niceness) of the service's ordinary work: the safety process runs
         raised (where permitted) and starts its recorder process at this one.
+    aircraft : str or None
+        The aircraft profile (``groundstation.aircraft.load_profile``: a packaged name or an
+        absolute file path); ``None`` is the default profile (HAP-alpha on the project's SITL).
+        It says which telemetry feeds the envelope watch, in which modes a start is allowed,
+        the mode names, the message rates asked for at connect and, for an autopilot that
+        publishes only standard messages, the channel map (no download from the vehicle).
+    aircraft_hash : str or None
+        The profile's ``content_hash`` as the service loaded it: the safety process refuses to
+        start on a profile file that changed since.
+    forward : sequence of str
+        Other ground stations to relay the vehicle to and their traffic back
+        (``telemetry.link.Forwarder``; ``hapgs serve --forward``), connection strings.
     """
 
     connection: str
@@ -55,12 +67,16 @@ class SafetyConfig:
     read_channel_map: bool = True
     command_timeout_s: float = 1.0
     ordinary_nice: int | None = None
+    aircraft: str | None = None
+    aircraft_hash: str | None = None
+    forward: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for the command pipe."""
         data = dataclasses.asdict(self)
         data["link_options"] = dict(self.link_options)
         data["rules"] = dict(self.rules)
+        data["forward"] = list(self.forward)
         return data
 
     @classmethod
@@ -70,7 +86,10 @@ class SafetyConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown safety config field(s): {', '.join(unknown)}")
-        return cls(**dict(data))
+        values = dict(data)
+        if "forward" in values:
+            values["forward"] = tuple(values["forward"])
+        return cls(**values)
 
     def with_identity(self, system_id: int, component_id: int) -> "SafetyConfig":
         """The same config with the vehicle identity fixed (a restart keeps a pinned identity)."""

@@ -19,6 +19,7 @@ Everything it has to tell the service goes through ``emit(record)`` (records of
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -73,6 +74,10 @@ class SafetyCore:
         self.config = config
         self._emit = emit
         self.rules = EnvelopeRules.from_dict(config.rules)
+        from .aircraft import load_aircraft
+
+        self.aircraft = load_aircraft(config.aircraft, config.aircraft_hash)  # before the link: a bad one opens nothing
+        sources = None if self.aircraft is None else self.aircraft.sources
         if link is None:
             from telemetry.link import open_link
 
@@ -94,10 +99,26 @@ class SafetyCore:
         self._actor = "system"  # who caused the vehicle traffic now being audited
         self.client = VehicleClient(self.vehicle, target_system=system_id, target_component=component_id,
                                     audit=self._vehicle_audit, abort_resend_s=config.abort_resend_s,
-                                    command_timeout_s=config.command_timeout_s)
+                                    command_timeout_s=config.command_timeout_s, sources=sources)
         self.monitor = EnvelopeMonitor(self.vehicle, self.rules, on_abort=self._on_envelope_abort,
-                                       on_alert=self._on_alert, target_system=None)
-        self.channel_map: Any = None
+                                       on_alert=self._on_alert, target_system=None, sources=sources)
+        # an autopilot with standard messages only: the profile's map, nothing to download
+        self.channel_map: Any = None if self.aircraft is None else self.aircraft.channel_map
+        self._reads_channel_map = config.read_channel_map and (self.aircraft is None
+                                                               or self.aircraft.reads_channel_map)
+        self.message_rates: dict[str, bool] = {}
+        self.forwarder: Any = None
+        if config.forward:
+            from protocol.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+            from telemetry.link import Forwarder
+
+            options = dict(config.link_options)
+            own = (int(options.get("source_system", GCS_SYSTEM_ID)), int(options.get("source_component", GCS_COMPONENT_ID)))
+            try:
+                self.forwarder = Forwarder(link, list(config.forward), own_ids=own)
+            except BaseException:
+                link.close()
+                raise
         self._ftp_lock = threading.Lock()
         self._recorder: Any = None
         self._recorder_lock = threading.Lock()
@@ -109,8 +130,8 @@ class SafetyCore:
         self._abort_seq = 0
         self._closed = False
         self._unsubscribe_named = self.vehicle.subscribe(self._on_named, types=("NAMED_VALUE_INT", "DEBUG_FLOAT_ARRAY"))
-        if self.identity.ids is not None and config.read_channel_map:
-            self._fetch_channel_map_later()
+        if self.identity.ids is not None:
+            self._vehicle_known()
 
     # -- aborts ---------------------------------------------------------------------------
     def abort(self, abort_id: int, actor: str, reason_code: int = 20) -> None:
@@ -221,7 +242,10 @@ class SafetyCore:
         """Failed vehicle pre-start checks, each ``{"check", "detail"}``; empty when all pass."""
         status = self.monitor.latest()
         active = list(status.alerts) if status is not None else []
-        results = prestart_checks(self.client.snapshot(), self.rules, active_alerts=active)
+        aircraft = self.aircraft
+        results = prestart_checks(self.client.snapshot(), self.rules, active_alerts=active,
+                                  start_modes=None if aircraft is None else aircraft.start_modes,
+                                  mode_names=None if aircraft is None else aircraft.mode_names)
         return [{"check": r.name, "detail": r.detail} for r in failed_checks(results)]
 
     def set_param(self, name: str, value: float, timeout_s: float = 1.0, tries: int = 3) -> bool:
@@ -249,7 +273,10 @@ class SafetyCore:
             if self._recorder is not None:
                 self._recorder.close()
             with _ordinary_priority(self.config.ordinary_nice):  # the recorder is not urgent work
-                recorder = RecorderProcess(Path(path), channel_map=self.channel_map, metadata={"flight": metadata},
+                meta = {"flight": metadata}
+                if self.aircraft is not None:
+                    meta["aircraft"] = self.aircraft.recording_metadata()
+                recorder = RecorderProcess(Path(path), channel_map=self.channel_map, metadata=meta,
                                            on_error=self._on_recorder_error)
             recorder.attach(self.link)
             self._recorder = recorder
@@ -305,7 +332,7 @@ class SafetyCore:
         return True
 
     def _ensure_channel_map(self) -> None:
-        if self.channel_map is None and self.config.read_channel_map:
+        if self.channel_map is None and self._reads_channel_map:
             self._read_channel_map()
 
     def _fetch_channel_map_later(self) -> None:
@@ -322,8 +349,23 @@ class SafetyCore:
     def _on_pinned(self, system_id: int, component_id: int) -> None:
         self.client.set_target(system_id, component_id)
         self._emit(("pinned", system_id, component_id))
-        if self.config.read_channel_map:
+        self._vehicle_known()
+
+    def _vehicle_known(self) -> None:
+        """The vehicle's ids are known: fetch its channel map, ask for the profile's message rates."""
+        if self._reads_channel_map:
             self._fetch_channel_map_later()
+        if self.aircraft is not None and self.aircraft.message_rates_hz:
+            def request() -> None:
+                closed = threading.Event()
+                if self._closed:
+                    return
+                self.message_rates = self.aircraft.request_rates(self.client, closed=closed)
+                refused = [name for name, ok in self.message_rates.items() if not ok]
+                if refused:
+                    self._emit(("log", "warning", f"the vehicle did not accept the message rates of {', '.join(refused)}"))
+
+            threading.Thread(target=request, name="message-rates", daemon=True).start()
 
     def _on_signature_rejected(self, source: tuple[int, int], verdict: str) -> None:
         # counted by the link for every frame; raised once per sender and verdict, never acted on
@@ -414,6 +456,11 @@ class SafetyCore:
         att = self.vehicle.last("ATTITUDE")
         hud = self.vehicle.last("VFR_HUD")
         surf = self._arrays.get(2)  # SURF: commanded and actual deflections
+        aircraft = self.aircraft
+        surfaces = None if surf is None else {"stabiliser": surf[3], "aileron": surf[4], "rudder": surf[5]}
+        if surfaces is None and aircraft is not None:
+            servo = self.vehicle.last("SERVO_OUTPUT_RAW")
+            surfaces = aircraft.surfaces_deg(None if servo is None else servo.msg)
         telemetry = _clean({
             "type": "telemetry", "t_ns": now_ns,
             "v_tas_m_s": values.get("v_tas_m_s", hud.msg.airspeed if hud is not None else None),
@@ -421,7 +468,7 @@ class SafetyCore:
             "theta_deg": math.degrees(att.msg.pitch) if att is not None else None,
             "psi_deg": math.degrees(att.msg.yaw) if att is not None else None,
             "nz": values.get("nz"), "alt_m": float(hud.msg.alt) if hud is not None else None,
-            "surfaces_deg": None if surf is None else {"stabiliser": surf[3], "aileron": surf[4], "rudder": surf[5]},
+            "surfaces_deg": surfaces,
             "load_ratio_max": values.get("load_ratio"),
         })
         envelope = None
@@ -435,7 +482,8 @@ class SafetyCore:
                                "alerts": [a.to_dict() for a in env.alerts], "armed": self.monitor.armed})
         alive = snap.heartbeat_age_s is not None and snap.heartbeat_age_s <= self.rules.heartbeat_timeout_s
         identity = self.identity.to_dict()
-        vehicle = _clean({"type": "vehicle", "link_alive": alive, "mode": snap.mode_name,
+        mode = snap.mode_name if aircraft is None else aircraft.mode_name(snap.custom_mode)
+        vehicle = _clean({"type": "vehicle", "link_alive": alive, "mode": mode,
                           "player_state": snap.player_state, "heartbeat_age_s": snap.heartbeat_age_s,
                           "player_index": snap.player_index,
                           "silent": not alive,
@@ -458,6 +506,9 @@ class SafetyCore:
                 "player_state": snap.player_state, "monitor_armed": self.monitor.armed,
                 "telemetry": telemetry, "envelope": envelope, "vehicle": vehicle, "identity": identity,
                 "recorder": rec, "channel_map": self.channel_map is not None,
+                "aircraft": None if aircraft is None else aircraft.name,
+                "message_rates": dict(self.message_rates),
+                "forward": None if self.forwarder is None else [dataclasses.asdict(s) for s in self.forwarder.stats()],
                 "link": None if link_stats is None else {"packets": link_stats.packets, "sent": link_stats.sent,
                                                          "seq_lost": link_stats.seq_lost,
                                                          "dropped": link_stats.dropped,
@@ -475,6 +526,8 @@ class SafetyCore:
             self.stop_recording()
         finally:
             self._unsubscribe_named()
+            if self.forwarder is not None:
+                self.forwarder.close()
             self.monitor.close()
             self.client.close()
             self._unsubscribe_identity()
