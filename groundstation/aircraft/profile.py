@@ -481,6 +481,21 @@ class AircraftProfile:
     def __hash__(self) -> int:
         return hash(self.content_hash)
 
+    def summary(self) -> dict[str, Any]:
+        """What the service and its console show of the aircraft (``GET /api/v1/aircraft``).
+
+        Name, label, autopilot, content hash, the envelope rules (m/s, deg, –, s), surface and
+        rate limits (deg, deg/s), the start modes and every mode's number, and which telemetry
+        feeds each envelope quantity.
+        """
+        telemetry = self.sources.to_dict()
+        telemetry["surfaces"] = self.surface_source
+        return {"name": self.name, "label": self.label, "autopilot": self.autopilot, "basis": self.basis,
+                "content_hash": self.content_hash, "envelope": self.rules.to_dict(),
+                "surface_limits_deg": dict(self.surface_limits_deg), "rate_limit_deg_s": self.rate_limit_deg_s,
+                "start_modes": list(self.start_modes), "mode_numbers": dict(self.mode_numbers),
+                "telemetry": telemetry}
+
     def mode_names(self) -> dict[int, str]:
         """``custom_mode`` number -> name."""
         return {n: name for name, n in self.mode_numbers.items()}

@@ -15,7 +15,7 @@ from fastapi import APIRouter, Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from starlette.routing import Match, Mount
 
-from .api.routes import audit, cards, catalogue, flights, health, identification, live, rehearsal, runs
+from .api.routes import aircraft, audit, cards, catalogue, flights, health, identification, live, rehearsal, runs
 from .core.config import Settings, get_settings
 from .core.handlers import install_handlers
 from .core.openapi import ROLE_EXTENSION, install_openapi
@@ -171,7 +171,7 @@ def create_app(settings: Settings | None = None, *, vehicle: Any | None = None) 
     install_openapi(app)
 
     api = APIRouter(prefix=API_PREFIX, dependencies=[Depends(refuse_unknown_query_parameters)])
-    for module in (health, catalogue, cards, flights, identification, runs, audit, rehearsal, live):
+    for module in (health, aircraft, catalogue, cards, flights, identification, runs, audit, rehearsal, live):
         _document_roles(module.router)
         api.include_router(module.router)
     app.include_router(api)

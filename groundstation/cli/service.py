@@ -64,6 +64,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--signing-key-file", type=Path, default=None, metavar="FILE",
                        help="MAVLink 2 signing key (hapgs signing keygen / setup): sign everything sent to the "
                             "vehicle, refuse unsigned vehicle traffic; the embedded SITL starts with the same key")
+    from ._common import add_aircraft_argument, add_identity_arguments
+
+    add_aircraft_argument(serve)
+    serve.add_argument("--forward", action="append", default=[], metavar="CONNECTION",
+                       help="relay the vehicle's stream to another ground station and its traffic back "
+                            "(e.g. udpout:127.0.0.1:14550 for QGroundControl / Mission Planner; repeatable)")
+    add_identity_arguments(serve)
     serve.set_defaults(handler=_serve)
 
     token = subparsers.add_parser("token", help="manage API bearer tokens")
@@ -164,9 +171,23 @@ def _serve(args: argparse.Namespace) -> int:
         from groundstation.cli.signing import key_outside_repositories
 
         signing_key_file = key_outside_repositories(args.signing_key_file)
+    from telemetry.link.transports import parse_connection
+
+    from ._common import link_identity, warn_identity
+
+    for target in args.forward:
+        parse_connection(target)  # a bad --forward is one line too
+    if args.forward and mode == "off":
+        raise ValueError("--forward relays the vehicle link: it needs a vehicle (not --mavlink none)")
+    warn_identity(args)
     settings = Settings(data_dir=args.data, vehicle_mode=mode, mavlink=mavlink, cors_origins=tuple(args.cors_origin),
                         envelope_rules_path=args.envelope_rules, vehicle_system_id=vehicle_id[0],
-                        vehicle_component_id=vehicle_id[1], signing_key_file=signing_key_file)
+                        vehicle_component_id=vehicle_id[1], signing_key_file=signing_key_file,
+                        aircraft=args.aircraft, forward=tuple(args.forward), link_options=link_identity(args))
+    profile = settings.aircraft_profile()  # a bad profile is one line (the field and the limit)
+    if mode == "embedded" and profile.autopilot != "hapgs-sitl":
+        raise ValueError(f"--aircraft {profile.name}: the embedded SITL flies HAP-alpha (autopilot hapgs-sitl), "
+                         f"not this {profile.autopilot} aircraft; connect to it with --mavlink CONNECTION")
     settings.envelope_rules()  # refuse a bad rules file with one line, before anything starts
     settings.signing_key()  # and a bad signing key file
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -190,8 +211,9 @@ def _serve(args: argparse.Namespace) -> int:
         sock.close()
         raise ValueError(f"--port {args.port} on {args.host} cannot be bound: {exc.strerror or exc}") from exc
     port = sock.getsockname()[1]
+    forwarding = f", forwarding to {', '.join(args.forward)}" if args.forward else ""
     print(f"hapgs: serving on http://{args.host}:{port}/ (API /api/v1, data {args.data}, vehicle {mode}"
-          f"{' ' + mavlink if mavlink else ''})", file=sys.stderr, flush=True)
+          f"{' ' + mavlink if mavlink else ''}, aircraft {profile.name}{forwarding})", file=sys.stderr, flush=True)
     from groundstation.app.fastlane import FastLaneH11Protocol
 
     config = uvicorn.Config(app, log_level="info", ws="websockets-sansio" if _has_sansio() else "auto",

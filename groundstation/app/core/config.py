@@ -68,6 +68,14 @@ class Settings:
         MAVLink 2 signing key file (``hapgs signing keygen``); set, the vehicle link signs what
         it sends and refuses unsigned vehicle traffic. The key is read when the link opens and
         never stored anywhere else.
+    aircraft : str or None
+        The aircraft profile (``hapgs serve --aircraft``): a packaged name (``hap-alpha``,
+        ``arduplane-sitl``) or a profile file (docs/aircraft.md); ``None`` is ``hap-alpha``. It
+        gives the envelope rules (under ``envelope_rules_path``'s values), the catalogue, the
+        start modes and mode names, and the telemetry the watch reads.
+    forward : tuple of str
+        Other ground stations the vehicle's stream is relayed to, and their traffic back
+        (``hapgs serve --forward udpout:HOST:PORT``, repeatable).
     """
 
     data_dir: Path = Path("hapgs-data")
@@ -89,6 +97,27 @@ class Settings:
     disk_reserve_bytes: int = 64 * 1024 * 1024
     recording_rate_bytes_s: float = 250_000.0
     signing_key_file: Path | None = None
+    aircraft: str | None = None
+    forward: tuple[str, ...] = ()
+
+    def aircraft_profile(self):  # -> groundstation.aircraft.AircraftProfile
+        """The aircraft profile in force (loaded once per name; ``AircraftProfileError`` names a bad one)."""
+        key = self.aircraft_reference()
+        profile = _PROFILES.get(key)
+        if profile is None:
+            from groundstation.aircraft import load_profile
+
+            profile = _PROFILES[key] = load_profile(self.aircraft)
+        return profile
+
+    def aircraft_reference(self) -> str | None:
+        """``aircraft`` as the safety process loads it: a packaged name, or a file as an absolute path."""
+        if self.aircraft is None:
+            return None
+        text = str(self.aircraft)
+        if "/" in text or text.endswith(".toml"):
+            return str(Path(text).resolve())
+        return text
 
     def signing_key(self) -> bytes | None:
         """The signing key from ``signing_key_file`` (``SigningKeyError`` names a bad file), or None."""
@@ -99,11 +128,15 @@ class Settings:
         return load_key_file(self.signing_key_file)
 
     def envelope_rules(self):  # -> groundstation.envelope.EnvelopeRules
-        """The envelope rules: the file's values over the defaults (``EnvelopeRuleError`` names a bad one)."""
+        """The envelope rules: the file's values over the aircraft's (``EnvelopeRuleError`` names a bad one).
+
+        The aircraft's are its profile's ``[envelope]`` (HAP-alpha's: the defaults, Table 4).
+        """
         from groundstation.envelope import EnvelopeRules
 
+        base = self.aircraft_profile().rules
         if self.envelope_rules_path is None:
-            return EnvelopeRules()
+            return base
         path = Path(self.envelope_rules_path)
         text = path.read_text(encoding="utf-8")
         if path.suffix.lower() == ".toml":
@@ -114,7 +147,7 @@ class Settings:
             import json
 
             data = json.loads(text)
-        return EnvelopeRules.from_dict(data.get("envelope", data))
+        return EnvelopeRules.from_dict({**base.to_dict(), **data.get("envelope", data)})
 
     @property
     def db_path(self) -> Path:
@@ -130,6 +163,9 @@ class Settings:
     def identification_dir(self) -> Path:
         """Where estimations write their tables and plots (one folder per estimation)."""
         return self.data_dir / "identification"
+
+
+_PROFILES: dict[str | None, Any] = {}
 
 
 @lru_cache(maxsize=1)

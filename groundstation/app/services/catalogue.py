@@ -82,12 +82,13 @@ def _approval_dict(approval: Any) -> dict[str, str] | None:
 class CatalogueService:
     """Reads the packaged catalogue once and the proposals from the database."""
 
-    def __init__(self, db: Database) -> None:
+    def __init__(self, db: Database, catalogue: Any = None) -> None:
+        """``catalogue``: the aircraft's (``AircraftProfile.catalogue()``); default the packaged Table 5."""
         import manoeuvre_lib as lib
 
         self._db = db
         self._lib = lib
-        entries = lib.load_catalogue()
+        entries = lib.load_catalogue() if catalogue is None else catalogue
         entries = entries.values() if isinstance(entries, Mapping) else entries
         self._packaged: dict[str, Definition] = {}
         for entry in entries:

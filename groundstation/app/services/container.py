@@ -58,7 +58,8 @@ def build_services(settings: Settings, *, vehicle: Any | None = None) -> Service
     """
     db = Database(settings.db_path)
     audit = AuditLog(db)
-    catalogue = CatalogueService(db)
+    # the aircraft's catalogue (HAP-alpha's is the packaged Table 5, loaded as before)
+    catalogue = CatalogueService(db, None if settings.aircraft is None else settings.aircraft_profile().catalogue())
     cards = CardService(db, catalogue)
     cards.seed()
     runs = RunService(db, catalogue, cards, audit)

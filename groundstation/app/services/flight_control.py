@@ -116,7 +116,9 @@ class FlightControl:
                                   signing_key_file=key_file,
                                   system_id=settings.vehicle_system_id, component_id=settings.vehicle_component_id,
                                   rules=self.rules.to_dict(), abort_timeout_s=settings.abort_timeout_s,
-                                  ordinary_nice=self._ordinary_nice)
+                                  ordinary_nice=self._ordinary_nice, aircraft=settings.aircraft_reference(),
+                                  aircraft_hash=settings.aircraft_profile().content_hash if settings.aircraft else None,
+                                  forward=tuple(settings.forward))
             self.safety.config = config
             if self._closed:
                 return

@@ -22,6 +22,12 @@ async def rehearse(body: RehearsalCreate, services: ServicesDep, operator: Engin
     from ...services.heavy_jobs import rehearsal_job
     from ...services.rehearsal import rehearsal_entries, rehearsal_rules
 
+    profile = services.settings.aircraft_profile()
+    if profile.autopilot != "hapgs-sitl":
+        from ...core.errors import Conflict
+
+        raise Conflict(f"aircraft {profile.name!r} is flown by {profile.autopilot!r}: the rehearsal model is the "
+                       "project's SITL of HAP-alpha, which says nothing about that aircraft", code="not_rehearsable")
     entries = await anyio.to_thread.run_sync(rehearsal_entries, services, body)
     rules = rehearsal_rules(services).to_dict()
     key = ("rehearsal", json.dumps([entries, rules, body.card_id, body.turbulence, body.seed, body.plots],
