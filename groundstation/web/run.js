@@ -4,10 +4,12 @@
 (function () {
   const {$, el, api, act, fmt} = hapgs;
   const TERMINAL = ['completed', 'aborted', 'failed'];
-  // Indicative thresholds, the defaults of groundstation.envelope.rules (the service decides).
-  const PRESTART_V_STD_MAX_M_S = 0.3;
-  const PRESTART_BANK_MAX_DEG = 2.0;
-  const TABLE4 = {v_s_m_s: 6.5, v_o_min_m_s: 9.1, v_o_max_m_s: 11.0, v_ne_m_s: 14.5};
+  // Indicative thresholds until GET /aircraft answers: HAP-alpha's (groundstation.envelope.rules
+  // defaults, Table 4). The service decides; the console only shows the aircraft's own numbers.
+  const TABLE4 = {v_s_m_s: 6.5, v_o_min_m_s: 9.1, v_o_max_m_s: 11.0, v_ne_m_s: 14.5,
+                  prestart_v_std_max_m_s: 0.3, prestart_bank_max_deg: 2.0};
+  const envelope = () => (hapgs.state.aircraft && hapgs.state.aircraft.envelope) || TABLE4;
+  const startModes = () => (hapgs.state.aircraft && hapgs.state.aircraft.start_modes) || ['HOLD'];
   // One row per envelope rule: the service's margin keys (docs/api.md spelling as fallback),
   // label, unit, the margin drawn as a full bar, and below what margin the row turns amber.
   const MARGINS = [
@@ -107,15 +109,17 @@
     const m = env && env.margins ? env.margins : {};
     const lo = margin(m, ['v_o_min', 'v_o_min_m_s']), hi = margin(m, ['v_o_max', 'v_o_max_m_s']);
     const std = vStd(3.0);
+    const lim = envelope(), modes = startModes();
+    const vStdMax = lim.prestart_v_std_max_m_s, bankMax = lim.prestart_bank_max_deg;
     const active = Object.keys(st.activeAlerts);
     const checks = [
       ['link', v ? v.link_alive : null, v ? `heartbeat ${fmt(v.heartbeat_age_s, 1, 's')} ago` : 'no vehicle message yet'],
-      ['mode', v ? v.mode === 'HOLD' : null, v ? `mode ${v.mode}, player ${v.player_state}` : '—'],
+      ['mode', v ? modes.includes(v.mode) : null, v ? `mode ${v.mode} (starts in ${modes.join(', ')}), player ${v.player_state}` : '—'],
       ['v_tas_band', lo == null || hi == null ? null : lo >= 0 && hi >= 0,
         tel ? `V_TAS ${fmt(tel.v_tas_m_s, 2, 'm/s')}` : '—'],
-      ['v_tas_steady', std === null ? null : std <= PRESTART_V_STD_MAX_M_S, `σ(3 s) ${fmt(std, 2, 'm/s')} ≤ ${PRESTART_V_STD_MAX_M_S}`],
-      ['wings_level', tel && tel.phi_deg != null ? Math.abs(tel.phi_deg) <= PRESTART_BANK_MAX_DEG : null,
-        tel ? `φ ${fmt(tel.phi_deg, 1, '°')} (≤ ${PRESTART_BANK_MAX_DEG}°)` : '—'],
+      ['v_tas_steady', std === null ? null : std <= vStdMax, `σ(3 s) ${fmt(std, 2, 'm/s')} ≤ ${vStdMax}`],
+      ['wings_level', tel && tel.phi_deg != null ? Math.abs(tel.phi_deg) <= bankMax : null,
+        tel ? `φ ${fmt(tel.phi_deg, 1, '°')} (≤ ${bankMax}°)` : '—'],
       ['no_alert', active.length === 0, active.length ? active.join(', ') : 'none'],
     ];
     $('#prestart').replaceChildren(...checks.map(([name, ok, detail]) =>
@@ -126,9 +130,10 @@
   /* ---------------------------------------------------------------- envelope + telemetry */
 
   function limitsFrom(tel, m) {
-    if (!tel || tel.v_tas_m_s == null || !m) return TABLE4;
+    const lim = envelope();
+    if (!tel || tel.v_tas_m_s == null || !m) return lim;
     const v = tel.v_tas_m_s;
-    const pick = (key, sign) => { const d = margin(m, [key.replace('_m_s', ''), key]); return d == null ? TABLE4[key] : v + sign * d; };
+    const pick = (key, sign) => { const d = margin(m, [key.replace('_m_s', ''), key]); return d == null ? lim[key] : v + sign * d; };
     return {v_s_m_s: pick('v_s_m_s', -1), v_o_min_m_s: pick('v_o_min_m_s', -1), v_o_max_m_s: pick('v_o_max_m_s', 1), v_ne_m_s: pick('v_ne_m_s', 1)};
   }
 
@@ -179,7 +184,7 @@
         {y: lim.v_s_m_s, cls: 'hard', label: 'V_S'}, {y: lim.v_o_min_m_s, cls: 'soft', label: 'V_O,min'},
         {y: lim.v_o_max_m_s, cls: 'soft', label: 'V_O,max'}, {y: lim.v_ne_m_s, cls: 'hard', label: 'V_NE'},
       ],
-      yRange: [6, 15], xlabel: 't [s]',
+      yRange: [Math.floor(envelope().v_s_m_s - 1), Math.ceil(envelope().v_ne_m_s + 1)], xlabel: 't [s]',
     });
   }
 
@@ -200,8 +205,25 @@
     if (msg.run && msg.run.flight_id !== before && hapgs.state.me) loadFlight().catch(() => {});
   });
 
+  /* ---------------------------------------------------------------- aircraft */
+
+  // The aircraft the service flies (hapgs serve --aircraft): its name and speed band on every screen.
+  async function loadAircraft() {
+    if (!hapgs.state.aircraft) hapgs.state.aircraft = await api('GET', '/aircraft');
+    const a = hapgs.state.aircraft, e = a.envelope;
+    const info = $('#aircraft-info');
+    info.textContent = `${a.name} · V_O ${fmt(e.v_o_min_m_s, 1)}–${fmt(e.v_o_max_m_s, 1)} m/s`;
+    info.title = `${a.label} (${a.autopilot}): V_S ${e.v_s_m_s} m/s, V_O ${e.v_o_min_m_s}–${e.v_o_max_m_s} m/s, ` +
+      `V_NE ${e.v_ne_m_s} m/s, bank ≤ ${e.bank_limit_deg}°; starts in ${a.start_modes.join(', ')}`;
+    info.dataset.aircraft = a.name;
+    info.className = 'pill';
+    return a;
+  }
+  hapgs.loadAircraft = loadAircraft;
+
   async function refresh() {
     await Promise.all([
+      loadAircraft(),
       loadFlight(),
       hapgs.loadCatalogue(),
       api('GET', '/runs?limit=1').then(runs => { if (runs.length && (!hapgs.state.run || runs[0].id >= hapgs.state.run.id)) hapgs.state.run = runs[0]; }),
