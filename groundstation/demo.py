@@ -244,17 +244,24 @@ def _finite(value: Any) -> float | None:
     return number if math.isfinite(number) else None
 
 
-def format_summary(outcomes: Sequence[ManoeuvreOutcome]) -> str:
+def format_summary(outcomes: Sequence[ManoeuvreOutcome], rules: Any = None) -> str:
     """A fixed-width table: per manoeuvre the outcome and its peaks against the limits.
 
     Limits: V_TAS inside V_O (9.1–11.0 m/s, Table 4), |Φ| < 7°, n_z 0.75–1.25 (section 5),
-    loads below 50 % of target (section 4.1). The last column is the service's quick-look
-    verdict of the run (``adequate`` for identification or ``repeat``); the reasons follow
-    the table.
+    loads below 50 % of target (section 4.1); or, with ``rules`` (another aircraft's
+    ``EnvelopeRules``), its V_O band, bank limit, n_z range and load limit. The last column is the
+    service's quick-look verdict of the run (``adequate`` for identification or ``repeat``); the
+    reasons follow the table.
     """
+    if rules is None:
+        limits = (">= 9.1", "<= 11.0", "< 7.0", ">= 0.75", "<= 1.25", "< 0.50")
+    else:
+        limits = (f">= {rules.v_o_min_m_s:g}", f"<= {rules.v_o_max_m_s:g}", f"< {rules.bank_limit_deg:g}",
+                  f">= {rules.nz_min:g}", f"<= {rules.nz_max:g}", f"< {rules.load_ratio_limit:.2f}")
     header = (f"{'manoeuvre':26s} {'outcome':10s} {'V_TAS min':>9s} {'V_TAS max':>9s} {'|phi| max':>9s} {'n_z min':>7s} "
               f"{'n_z max':>7s} {'load max':>8s} {'quick look':10s}")
-    lines = [header, f"{'limits':26s} {'':10s} {'>= 9.1':>9s} {'<= 11.0':>9s} {'< 7.0':>9s} {'>= 0.75':>7s} {'<= 1.25':>7s} {'< 0.50':>8s}"]
+    lines = [header, f"{'limits':26s} {'':10s} {limits[0]:>9s} {limits[1]:>9s} {limits[2]:>9s} {limits[3]:>7s} "
+                     f"{limits[4]:>7s} {limits[5]:>8s}"]
     reasons = []
     for item in outcomes:
         p = item.peaks
@@ -312,6 +319,8 @@ def run_demo(
     free_response_s: float = 8.0,
     settle_s: float = 10.0,
     post_s: float = 2.0,
+    aircraft: str | None = None,
+    mavlink: str | None = None,
 ) -> DemoResult:
     """Fly a card against the SITL through the service and write every product of a test flight.
 
@@ -340,6 +349,15 @@ def run_demo(
         recovery autopilot can re-trim the aircraft after the previous one, s.
     post_s : float
         Seconds kept after the end of each run in the slices and plots, s.
+    aircraft : str, optional
+        The aircraft profile (``hapgs demo --aircraft``; default ``hap-alpha`` on the embedded
+        SITL). An aircraft of another autopilot (``arduplane-sitl``) is flown on the vehicle
+        ``mavlink`` connects to, airborne in one of its start modes with the player installed
+        and configured (docs/ardupilot.md); without a card or ids the demo flies every approved
+        manoeuvre of its catalogue. ``HPG_FREE_S`` and ``settle_s`` are the project SITL's only
+        (the profile's player settings stand; the pre-start checks wait for steady flight).
+    mavlink : str, optional
+        The vehicle connection instead of the embedded SITL (required for such an aircraft).
     """
     from groundstation.app.core.config import Settings
     from groundstation.app.main import create_app
@@ -348,12 +366,19 @@ def run_demo(
     from telemetry.replay import replay_recording
     from telemetry.rerun_view import RerunView, parse_rerun_mode
 
-    from manoeuvre_lib import load_catalogue
+    from groundstation.aircraft import load_profile
 
+    profile = load_profile(aircraft)  # AircraftProfileError (a ValueError) before anything starts
+    own_sitl = profile.autopilot == "hapgs-sitl"
+    if not own_sitl and mavlink is None:
+        raise ValueError(f"--aircraft {profile.name}: the embedded SITL flies HAP-alpha; fly this {profile.autopilot} "
+                         "aircraft on its own vehicle with --mavlink CONNECTION (docs/ardupilot.md)")
+    catalogue = profile.catalogue()
     if manoeuvre_ids:
-        catalogue = load_catalogue()
         for manoeuvre_id in manoeuvre_ids:
             catalogue.get_entry(manoeuvre_id)  # UnknownManoeuvreError (a LookupError) before anything starts
+    elif not own_sitl:
+        manoeuvre_ids = [i for i in catalogue if catalogue[i].approval is not None]
     elif card_id != "first-flight":
         raise LookupError(f"--card {card_id!r}: the demo's fresh service holds only the built-in card "
                           f"'first-flight'; fly other entries with --manoeuvre ID")
@@ -364,16 +389,21 @@ def run_demo(
     data_dir.mkdir(parents=True, exist_ok=True)
     live_mode = parse_rerun_mode(list(rerun)) if rerun else None
     token = _make_token(data_dir, "demo-director", "director")
-    settings = Settings(data_dir=data_dir, vehicle_mode="embedded")
+    settings = Settings(data_dir=data_dir, vehicle_mode="embedded" if mavlink is None else "connect", mavlink=mavlink,
+                        aircraft=aircraft)
     service = _Service(create_app(settings))
-    progress(f"starting the SITL and the ground-station service on {service.url}")
+    progress(f"starting the {'SITL and the ' if mavlink is None else ''}ground-station service on {service.url} "
+             f"(aircraft {profile.name}{', vehicle ' + mavlink if mavlink else ''})")
     service.start()
     api = _Api(service.url, token)
     live_view = None
     outcomes: list[dict[str, Any]] = []
     try:
         _wait_vehicle(api, timeout_s=30.0)
-        _set_free_response(service, free_response_s, progress)
+        if own_sitl:
+            _set_free_response(service, free_response_s, progress)
+        else:
+            settle_s = 0.0
         if live_mode is not None:
             live_view = _attach_live_view(service, live_mode, RerunView, progress)
         if manoeuvre_ids:
@@ -381,7 +411,7 @@ def run_demo(
         else:
             card = api.ok("GET", f"/cards/{card_id}")
             bodies = [{"card_id": card_id, "card_index": e["index"]} for e in card["entries"]]
-        flight = api.ok("POST", "/flights", json={"name": "hapgs demo", "notes": "SITL rehearsal",
+        flight = api.ok("POST", "/flights", json={"name": "hapgs demo", "notes": f"SITL rehearsal, {profile.name}",
                                                   "metadata": {"card": card_id if not manoeuvre_ids else "custom"}})
         progress(f"flight {flight['id']} open, recording {flight['recording']['file']}; {len(bodies)} manoeuvres to fly")
         for number, body in enumerate(bodies, start=1):
@@ -416,7 +446,8 @@ def run_demo(
             peaks = _peaks_from_slice(match.columns)
             plot = plot_response(match.t_s, channels, RESPONSE_PANELS[_surface_of(run["manoeuvre_id"])],
                                  plots_dir / f"{run['id']:02d}_{run['manoeuvre_id']}.png",
-                                 title=f"{run['manoeuvre_id']} — {run['state']} (SITL, calm air)")
+                                 title=f"{run['manoeuvre_id']} — {run['state']} "
+                                       f"({'SITL, calm air' if own_sitl else profile.name})")
         final.append(ManoeuvreOutcome(run["manoeuvre_id"], run["id"], run["state"], run.get("reason"), peaks, plot,
                                       run.get("verdict")))
     rrd = out / "flight.rrd"

@@ -25,6 +25,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--card", default="first-flight", help="test card id to fly (default: first-flight)")
     demo.add_argument("--manoeuvre", action="append", default=[], metavar="ID",
                       help="fly this catalogue id instead of a card (repeatable)")
+    demo.add_argument("--aircraft", metavar="NAME|FILE", default=None,
+                      help="aircraft profile (default hap-alpha on the embedded SITL); an aircraft of another "
+                           "autopilot (arduplane-sitl) needs --mavlink and flies its approved manoeuvres")
+    demo.add_argument("--mavlink", metavar="CONNECTION", default=None,
+                      help="fly the vehicle at CONNECTION instead of the embedded SITL (e.g. tcp:127.0.0.1:5763)")
     demo.add_argument("--rerun", nargs="+", metavar="MODE",
                       help="live Rerun view while flying: spawn | serve [PORT] | save FILE.rrd | connect URL")
     demo.set_defaults(handler=_demo)
@@ -37,12 +42,16 @@ def _demo(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         result = run_demo(out, card_id=args.card, manoeuvre_ids=args.manoeuvre or None, rerun=args.rerun,
-                          progress=lambda line: print(line, flush=True))
+                          progress=lambda line: print(line, flush=True), aircraft=args.aircraft,
+                          mavlink=args.mavlink)
     except DemoError as exc:
         print(f"hapgs: demo failed: {exc}", file=sys.stderr)
         return 1
     print()
-    print(format_summary(result.outcomes))
+    from groundstation.aircraft import load_profile
+
+    profile = load_profile(args.aircraft)
+    print(format_summary(result.outcomes, None if args.aircraft is None else profile.rules))
     print()
     print(f"recording   {result.recording}")
     print(f"rerun       {result.rrd}")
