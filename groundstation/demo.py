@@ -160,7 +160,7 @@ def _fly_entry(api: _Api, body: dict[str, Any], *, progress: Progress, start_tim
     api.ok("POST", f"/runs/{run_id}/arm")
     if settle_s > 0:
         # as a test director would: let the recovery autopilot re-trim before the next input
-        progress(f"  {label}: armed; {settle_s:g} s in HOLD to settle")
+        progress(f"  {label}: armed; {settle_s:g} s for the autopilot to settle the aircraft")
         time.sleep(settle_s)
     deadline = time.monotonic() + start_timeout_s
     reported: set[str] = set()
@@ -403,7 +403,9 @@ def run_demo(
         if own_sitl:
             _set_free_response(service, free_response_s, progress)
         else:
-            settle_s = 0.0
+            # its autopilot takes the aircraft back after each input with a transient of its own
+            # (docs/ardupilot.md); the pre-start checks can pass in a lull of it
+            settle_s = min(settle_s, 5.0)
         if live_mode is not None:
             live_view = _attach_live_view(service, live_mode, RerunView, progress)
         if manoeuvre_ids:

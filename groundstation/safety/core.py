@@ -129,6 +129,7 @@ class SafetyCore:
         self._loaded_manoeuvre_id: str | None = None
         self._abort_seq = 0
         self._closed = False
+        self._closing = threading.Event()
         self._unsubscribe_named = self.vehicle.subscribe(self._on_named, types=("NAMED_VALUE_INT", "DEBUG_FLOAT_ARRAY"))
         if self.identity.ids is not None:
             self._vehicle_known()
@@ -357,10 +358,7 @@ class SafetyCore:
             self._fetch_channel_map_later()
         if self.aircraft is not None and self.aircraft.message_rates_hz:
             def request() -> None:
-                closed = threading.Event()
-                if self._closed:
-                    return
-                self.message_rates = self.aircraft.request_rates(self.client, closed=closed)
+                self.message_rates = self.aircraft.request_rates(self.client, closed=self._closing)
                 refused = [name for name, ok in self.message_rates.items() if not ok]
                 if refused:
                     self._emit(("log", "warning", f"the vehicle did not accept the message rates of {', '.join(refused)}"))
@@ -522,6 +520,7 @@ class SafetyCore:
     def close(self) -> None:
         """Finish the recording, stop the monitor, the client and the link."""
         self._closed = True
+        self._closing.set()
         try:
             self.stop_recording()
         finally:

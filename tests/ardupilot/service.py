@@ -7,6 +7,7 @@ with a bearer token made by ``hapgs token create`` — exactly the documented su
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -154,3 +155,22 @@ class Api:
 
 def dumps(value: Any) -> str:
     return json.dumps(value, indent=1, default=str)[:3000]
+
+
+@contextlib.contextmanager
+def configured_player(plane: Any, connection: str, profile: Any):
+    """``hapgs ardupilot configure --mavlink CONNECTION --aircraft NAME`` (the documented way), and
+    afterwards the player parameters as they were (other tests of the session rely on theirs),
+    CRUISE and steady flight."""
+    wanted = profile.player_parameters()
+    before = {name: plane.get_param(name) for name in wanted}
+    configured = run_hapgs("ardupilot", "configure", "--mavlink", connection, "--aircraft", profile.name)
+    assert configured.returncode == 0, configured.stdout + configured.stderr
+    try:
+        yield configured
+    finally:
+        for name, value in before.items():
+            plane.set_param(name, value)
+        if plane.mode != 7:  # CRUISE
+            plane.set_mode(7)
+        plane.wait_steady(timeout_s=120)

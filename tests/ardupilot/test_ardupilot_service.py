@@ -31,7 +31,7 @@ from groundstation.aircraft import load_profile
 from protocol.mavlink import PILOT_GCS_SYSTEM_ID
 
 from .arduplane import MODE_CRUISE
-from .service import Api, Serve, dumps, make_token, run_hapgs
+from .service import Api, Serve, configured_player, dumps, make_token
 
 PROFILE = load_profile("arduplane-sitl")
 MODE_LOITER = 12
@@ -105,11 +105,11 @@ def service(airborne, ardupilot_sitl, pilot_gcs, tmp_path_factory):
     The player parameters the other tests of the session rely on are put back afterwards.
     """
     plane = airborne
-    wanted = PROFILE.player_parameters()
-    before = {name: plane.get_param(name) for name in wanted}
-    configured = run_hapgs("ardupilot", "configure", "--mavlink", ardupilot_sitl.serial2_connection,
-                           "--aircraft", PROFILE.name)
-    assert configured.returncode == 0, configured.stdout + configured.stderr
+    with configured_player(plane, ardupilot_sitl.serial2_connection, PROFILE):
+        yield from _serve(ardupilot_sitl, pilot_gcs, tmp_path_factory)
+
+
+def _serve(ardupilot_sitl, pilot_gcs, tmp_path_factory):
     data = tmp_path_factory.mktemp("serve-arduplane")
     token = make_token(data, "dana")
     _, gcs_port = pilot_gcs
@@ -126,11 +126,6 @@ def service(airborne, ardupilot_sitl, pilot_gcs, tmp_path_factory):
         api.close()
         code = serve.stop()
         print(f"hapgs serve exited with {code}")
-        for name, value in before.items():
-            plane.set_param(name, value)
-        if plane.mode != MODE_CRUISE:
-            plane.set_mode(MODE_CRUISE)
-        plane.wait_steady(timeout_s=120)
 
 
 def test_the_service_names_the_aircraft_and_serves_its_catalogue(service):
