@@ -97,7 +97,10 @@ def test_stream_flies_on_arduplane_and_the_servos_follow_the_profiles_mapping(st
     print("\n" + out + run.stderr)
     assert run.returncode == 0, out + run.stderr
     assert "check mode: ok (vehicle in MANUAL)" in out and "SYSID_MYGCS = 245: the autopilot takes our RC override" in out
-    assert f"stream completed; {plan.n_samples}/{plan.n_samples} rows" in out
+    # a row the sender wakes up for more than a period late is skipped and counted, not sent stale
+    # (groundstation.vehicle.streaming): on a loaded machine (load 11 on 2 cores: 76 of 85 seen) some are
+    sent = re.search(rf"stream completed; (\d+)/{plan.n_samples} rows", out)
+    assert sent is not None and int(sent.group(1)) >= 0.75 * plan.n_samples, out
     echo = re.search(r"servo echo: (\d+)/(\d+) held steps seen in SERVO_OUTPUT_RAW, RC_CHANNELS_OVERRIDE sent -> "
                      r"servo output received p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", out)
     assert echo is not None, out
