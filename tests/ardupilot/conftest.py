@@ -16,6 +16,7 @@ import contextlib
 import io
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -32,6 +33,31 @@ PLAYER_PARAMS = {
     "HPG_RCV_MODE": -1.0, "HPG_FREE_S": 0.0, "HPG_TBL_MAXB": 262144.0, "HPG_LIM_STAB": 15.0,
     "HPG_LIM_AIL": 15.0, "HPG_LIM_RUD": 15.0, "HPG_RATE_LIM": 30.0,
 }
+
+
+#: Test files whose own ground station (a hapgs serve / demo) uses ArduPilot's MAVLink FTP on
+#: SERIAL2 and then leaves. After that, FTP requests on SERIAL1 (the session's test link) went
+#: unanswered for the rest of the session (seen three times: demo, then every upload of
+#: test_ardupilot_flight/verify timed out on CREATE_FILE, while parameters and telemetry still
+#: flowed; a later SERIAL2 client got NAK FAIL as if a file were left open), whereas a second
+#: SERIAL2 client right after worked. So these run after every other ArduPilot test.
+SERIAL2_FTP_LAST = ("test_ardupilot_demo.py", "test_ardupilot_service.py", "test_ardupilot_service_envelope.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Move the SERIAL2-FTP files behind the other ArduPilot tests (stable otherwise)."""
+    here = Path(__file__).parent
+    ours = [i for i in items if Path(str(i.fspath)).parent == here]
+    if not ours:
+        return
+    last = [i for i in ours if Path(str(i.fspath)).name in SERIAL2_FTP_LAST]
+    if not last:
+        return
+    moved = set(map(id, last))
+    rest = [i for i in items if id(i) not in moved]
+    others = [k for k, i in enumerate(rest) if i in ours]
+    at = others[-1] + 1 if others else len(rest)
+    items[:] = rest[:at] + last + rest[at:]
 
 
 @dataclass

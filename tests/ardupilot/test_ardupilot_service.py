@@ -185,8 +185,10 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
         flight = api.ok("POST", "/flights", json={"name": "ArduPlane SITL", "notes": "",
                                                   "metadata": {"site": "SITL"}})
         results: list[dict[str, Any]] = []
-        for index, manoeuvre_id in enumerate(CARD):
-            if index:
+        index, retried = 0, []
+        while index < len(CARD):
+            manoeuvre_id = CARD[index]
+            if results:
                 # as a test director would: the next input only once the autopilot has the aircraft
                 # steady again. The hand-back after a manoeuvre can swing n_z far (seen: -1.7 .. 2.8 g
                 # after ail-sine-right) while the pre-start rates check already passes in a lull, and
@@ -210,7 +212,7 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
             t_uploaded = time.monotonic()
             run = api.ok("POST", f"/runs/{run['id']}/arm")
             assert run["state"] == "armed"
-            if index == 0:
+            if index == 0 and not retried:
                 # the safety pilot is in LOITER (not a start mode of this aircraft): refused, nothing sent
                 plane.set_mode(MODE_LOITER)
                 status, refused = api.call("POST", f"/runs/{run['id']}/start")
@@ -234,11 +236,21 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
                             "reason": final["reason"], "upload_s": t_uploaded - t_plan,
                             "prestart_waits": sorted(set(waited)), "run_s": time.monotonic() - t_started,
                             "total_s": time.monotonic() - t_plan})
+            if (final["state"] == "aborted" and manoeuvre_id != ABORTED and len(retried) < 2
+                    and (final["reason"] or "").startswith("envelope: telemetry lost")):
+                # a loaded machine can starve the SITL past the profile's 1 s telemetry timeout (seen
+                # once at load ~10: "no v_tas_m_s for 1.03 s"); the watch aborts, as it must, and the
+                # test director flies the entry again: the card still points at it
+                retried.append(manoeuvre_id)
+                assert api.ok("GET", "/cards/arduplane-check")["next_index"] == index
+                continue
+            index += 1
         flight = api.ok("POST", f"/flights/{flight['id']}/close")
         card_s = time.monotonic() - card_t0
     finally:
         live.close()
-    print(f"\ncard of {len(CARD)} on ArduPlane through the service: {card_s:.1f} s")
+    print(f"\ncard of {len(CARD)} on ArduPlane through the service: {card_s:.1f} s"
+          f"{f', flown again after a telemetry-loss abort: {retried}' if retried else ''}")
     for r in results:
         print(f"  {r['id']:<24} run {r['run']} {r['state']:<9} upload {r['upload_s']:.1f} s, start->end "
               f"{r['run_s']:.1f} s, total {r['total_s']:.1f} s, waited for {r['prestart_waits'] or '-'}"
@@ -275,7 +287,8 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
         series = recording.read_channels()
         meta = recording.metadata()
     assert meta["aircraft"]["name"] == "arduplane-sitl"
-    assert events.count("manoeuvre.start") == len(CARD) and events.count("manoeuvre.end") == len(CARD) - 1
+    assert events.count("manoeuvre.start") == len(CARD) + len(retried)
+    assert events.count("manoeuvre.end") == len(CARD) - 1
     assert "manoeuvre.abort" in events and events.count("upload.done") == len(CARD)
     for channel in ("servo.stabiliser", "servo.aileron", "servo.rudder", "hud.v_tas", "imu1.az"):
         assert channel in series, sorted(series)
