@@ -54,7 +54,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--host", type=_loopback_or_any, default="127.0.0.1")
     serve.add_argument("--port", type=_port, default=8000)
     serve.add_argument("--envelope-rules", type=Path, metavar="FILE",
-                       help="JSON or TOML file of envelope rules (docs/envelope.md names); default Table 4 / sec. 4.1")
+                       help="JSON or TOML file of envelope rules (docs/envelope.md names), over the aircraft profile's "
+                            "(hap-alpha: Table 4 / sec. 4.1)")
     serve.add_argument("--cors-origin", action="append", default=[], metavar="ORIGIN",
                        help="allow this browser origin for CORS and the live WebSocket (repeatable); "
                             "by default only the service's own origin")
