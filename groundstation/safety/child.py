@@ -176,7 +176,9 @@ def main(abort_fd: int, command_fd: int, event_fd: int) -> int:
         threading.Thread(target=target, name=name, daemon=True).start()
     for thread in threading.enumerate():  # every thread: one left ordinary could hold the interpreter lock
         if thread.native_id is not None:   # while the machine keeps it off the CPU (a priority inversion)
-            _raise_priority(thread.native_id, realtime=thread.name in _REALTIME_THREADS)
+            # a --forward link's receive threads serve another ground station, not the vehicle: not real time
+            realtime = thread.name in _REALTIME_THREADS and thread.native_id not in core.forward_thread_ids
+            _raise_priority(thread.native_id, realtime=realtime)
     pump = getattr(getattr(core.link, "_transport", None), "_pump", None)  # the link's UDP pump process:
     if pump is not None:                                                   # the first step of the receive path
         _raise_priority(pump.pid, realtime=True)

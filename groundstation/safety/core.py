@@ -108,17 +108,21 @@ class SafetyCore:
                                                                or self.aircraft.reads_channel_map)
         self.message_rates: dict[str, bool] = {}
         self.forwarder: Any = None
+        self.forward_thread_ids: set[int | None] = set()
         if config.forward:
             from protocol.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID
             from telemetry.link import Forwarder
 
             options = dict(config.link_options)
             own = (int(options.get("source_system", GCS_SYSTEM_ID)), int(options.get("source_component", GCS_COMPONENT_ID)))
+            before = {t.ident for t in threading.enumerate()}
             try:
                 self.forwarder = Forwarder(link, list(config.forward), own_ids=own)
             except BaseException:
                 link.close()
                 raise
+            # the other ground stations' links: not the vehicle's receive path, never real time
+            self.forward_thread_ids = {t.native_id for t in threading.enumerate() if t.ident not in before}
         self._ftp_lock = threading.Lock()
         self._recorder: Any = None
         self._recorder_lock = threading.Lock()
@@ -358,6 +362,7 @@ class SafetyCore:
             self._fetch_channel_map_later()
         if self.aircraft is not None and self.aircraft.message_rates_hz:
             def request() -> None:
+                _time_shared()  # started from the (real-time) receive thread; waiting for acks is not urgent
                 self.message_rates = self.aircraft.request_rates(self.client, closed=self._closing)
                 refused = [name for name, ok in self.message_rates.items() if not ok]
                 if refused:

@@ -9,8 +9,11 @@ it). The same on the real ArduPlane SITL: tests/ardupilot/test_ardupilot_service
 
 from __future__ import annotations
 
+import os
 import re
 import socket
+import time
+from pathlib import Path
 import subprocess
 import sys
 import threading
@@ -86,8 +89,39 @@ def test_serve_forwards_the_vehicle_to_two_ground_stations_and_their_requests_ba
             if reply is not None:
                 break
         assert reply is not None and reply.get_srcSystem() == 1, "the request got no answer through the relay"
+        _forward_links_are_not_real_time(api)
     finally:
         api.close()
         serve.stop()
         for gcs in stations:
             gcs.close()
+
+
+def _forward_links_are_not_real_time(api: Api) -> None:
+    """Where real time is permitted, the safety process's SCHED_FIFO threads are the vehicle link's
+    decoder, the abort thread and the watch timer only (docs/envelope.md): the two forward links'
+    decoders serve other ground stations and stay time-shared, as do their UDP pumps."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        return  # not permitted here: nice levels only, nothing to tell apart
+    pid = api.health()["vehicle"]["safety_process"]["pid"]
+
+    def policies(of: int) -> list[int]:
+        out = []
+        for tid in os.listdir(f"/proc/{of}/task"):
+            try:
+                out.append(os.sched_getscheduler(int(tid)))
+            except OSError:
+                pass
+        return out
+
+    deadline = time.monotonic() + 30
+    while policies(pid).count(os.SCHED_FIFO) < 3:
+        assert time.monotonic() < deadline, "the safety process never raised its receive path"
+        time.sleep(0.1)
+    assert policies(pid).count(os.SCHED_FIFO) == 3, policies(pid)
+    children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    assert len(children) >= 3  # the vehicle link's UDP pump and one per forward target
+    assert [os.sched_getscheduler(c) for c in children].count(os.SCHED_FIFO) == 1
