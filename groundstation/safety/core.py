@@ -91,6 +91,11 @@ class SafetyCore:
         self._rejected_seen: set[tuple[tuple[int, int], str]] = set()
         if hasattr(link, "subscribe_rejected"):
             link.subscribe_rejected(self._on_signature_rejected)
+        # a heartbeat can pin the vehicle before the client below exists (a TCP autopilot speaks the
+        # moment the link opens: seen on ArduPlane); such a pin is finished at the end of __init__
+        self._built = False
+        self._early_pin: tuple[int, int] | None = None
+        self._pin_lock = threading.Lock()
         self.identity = VehicleIdentity(config.system_id, config.component_id, on_pinned=self._on_pinned,
                                         on_foreign=self._on_foreign)
         self._unsubscribe_identity = self.identity.attach(link)  # the first subscriber: sorts every message
@@ -135,8 +140,13 @@ class SafetyCore:
         self._closed = False
         self._closing = threading.Event()
         self._unsubscribe_named = self.vehicle.subscribe(self._on_named, types=("NAMED_VALUE_INT", "DEBUG_FLOAT_ARRAY"))
-        if self.identity.ids is not None:
-            self._vehicle_known()
+        with self._pin_lock:
+            self._built = True
+            early, self._early_pin = self._early_pin, None
+        if early is not None:
+            self._on_pinned(*early)
+        elif config.system_id is not None and config.component_id is not None:
+            self._vehicle_known()  # a configured identity is known from the start
 
     # -- aborts ---------------------------------------------------------------------------
     def abort(self, abort_id: int, actor: str, reason_code: int = 20) -> None:
@@ -352,6 +362,10 @@ class SafetyCore:
 
     # -- receive path (link thread: quick, no I/O) -----------------------------------------------
     def _on_pinned(self, system_id: int, component_id: int) -> None:
+        with self._pin_lock:
+            if not self._built:
+                self._early_pin = (system_id, component_id)
+                return
         self.client.set_target(system_id, component_id)
         self._emit(("pinned", system_id, component_id))
         self._vehicle_known()

@@ -126,3 +126,36 @@ def test_serve_refuses_a_bad_aircraft_or_forward_in_one_line(tmp_path, argv, nee
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_a_vehicle_pinned_while_the_safety_core_is_built_gets_targeted(monkeypatch):
+    """A TCP autopilot speaks the moment the link opens (ArduPlane): its first HEARTBEAT can pin the
+    vehicle before the core's command client exists. Seen on the ArduPlane SITL as an
+    AttributeError in the receive thread, the pin's follow-up (command target, message rates) lost.
+    The race is forced here by delivering the heartbeat while the client is being made."""
+    import groundstation.safety.core as core_module
+    from groundstation.safety.core import SafetyCore
+    from protocol.mavlink import new_codec
+    from telemetry.link import open_link
+    from telemetry.link.api import ReceivedMessage
+
+    heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                  0, 7, mavlink.MAV_STATE_ACTIVE, 3)
+    frame = bytes(heartbeat.pack(new_codec(7, 1)))
+    real_client = core_module.VehicleClient
+    events: list[tuple] = []
+
+    def client_after_the_first_heartbeat(vehicle, **kwargs):
+        vehicle.identity.observe(ReceivedMessage(heartbeat, 0, frame, None))  # the receive thread, "now"
+        return real_client(vehicle, **kwargs)
+
+    monkeypatch.setattr(core_module, "VehicleClient", client_after_the_first_heartbeat)
+    link = open_link("udpin:127.0.0.1:0")
+    core = SafetyCore(SafetyConfig(connection="unused", aircraft="arduplane-sitl", read_channel_map=False),
+                      events.append, link=link)
+    try:
+        assert core.identity.ids == (7, 1)
+        assert (core.client.target_system, core.client.target_component) == (7, 1)
+        assert ("pinned", 7, 1) in events
+    finally:
+        core.close()
