@@ -46,7 +46,8 @@ from protocol.mavlink import mavlink
 from ..envelope import EnvelopeMonitor, EnvelopeRules, EnvelopeStatus
 
 __all__ = ["StreamMap", "SurfaceOutput", "StreamMapError", "StreamPlan", "StreamResult",
-           "StreamingSession", "plan_stream", "load_stream_map", "SURFACES"]
+           "StreamingSession", "plan_stream", "load_stream_map", "SURFACES", "ServoEcho", "EchoServo",
+           "EchoResult"]
 
 log = logging.getLogger(__name__)
 
@@ -256,6 +257,8 @@ class StreamResult:
     abort_to_trim_s: float | None = None
     rows_skipped: int = 0
     lateness_s: list[float] = field(default_factory=list, repr=False)
+    #: (row index, monotonic ns when it was handed to the link) of every row sent, in order.
+    sent_ns: list[tuple[int, int]] = field(default_factory=list, repr=False)
 
 
 class StreamingSession:
@@ -333,6 +336,13 @@ class StreamingSession:
         self._emit("stream_start", manoeuvre_id=plan.manoeuvre_id, mode=plan.stream_map.mode,
                    samples=plan.n_samples, rate_hz=plan.rate_hz)
         messages = [plan.message(row, **self._ids) for row in plan.outputs]
+        # a fresh monitor seeds its heartbeat from the link's newest HEARTBEAT, which on a shared
+        # link may be another ground station's (ArduPilot forwards them): wait for the vehicle's
+        # own, or arming would abort at once with "no vehicle heartbeat received"
+        deadline = time.monotonic() + self.rules.heartbeat_timeout_s
+        while self.monitor.watch.last_heartbeat_s is None and time.monotonic() < deadline:
+            if self._stop.wait(0.02):
+                break
         self.monitor.arm()
         t0 = time.monotonic_ns() + period_ns
         lateness = result.lateness_s
@@ -357,7 +367,9 @@ class StreamingSession:
                     if self._stop.is_set():
                         break
                     self._link.send(messages[index])
-                    lateness.append((time.monotonic_ns() - due) / 1e9)
+                    sent_at = time.monotonic_ns()
+                    lateness.append((sent_at - due) / 1e9)
+                    result.sent_ns.append((index, sent_at))
                 result.rows_sent += 1
                 index += 1
             else:
@@ -418,3 +430,134 @@ def _sleep_until(deadline_ns: int, stop: threading.Event | None) -> bool:
                 time.sleep((remaining - 1_000_000) / 1e9)
         elif remaining > 500_000:
             time.sleep(0.0002)
+
+
+@dataclass(frozen=True)
+class EchoServo:
+    """Where the autopilot shows one streamed surface: SERVO_OUTPUT_RAW ``servo<n>_raw``.
+
+    ``pwm_trim + pwm_per_deg · deflection_deg`` is the servo PWM the autopilot should output
+    for a deflection (an aircraft profile's ``[outputs]`` servo side).
+    """
+
+    surface: str
+    servo: int
+    pwm_trim: float
+    pwm_per_deg: float
+
+
+@dataclass
+class EchoResult:
+    """RC_CHANNELS_OVERRIDE sent → SERVO_OUTPUT_RAW received showing it, per commanded step (s).
+
+    A step is a row that moves a servo by more than twice the tolerance and is then held (within
+    the tolerance) for at least ``hold_s`` (the plateaus of a multistep, not the rows of a ramp,
+    which a 100 Hz SERVO_OUTPUT_RAW stream may never show). ``steps`` counts them, ``matched``
+    those whose value was seen, ``latency_s`` holds one value per matched step.
+    """
+
+    steps: int = 0
+    matched: int = 0
+    latency_s: list[float] = field(default_factory=list)
+    servo_messages: int = 0
+    hold_s: float = 0.03
+
+    def percentile_ms(self, q: float) -> float | None:
+        """The ``q``-th percentile of the latencies, ms (None without matches)."""
+        if not self.latency_s:
+            return None
+        return float(np.percentile(np.asarray(self.latency_s), q)) * 1e3
+
+
+class ServoEcho:
+    """Watch SERVO_OUTPUT_RAW while a stream runs, to measure how soon each row reaches the servos.
+
+    Subscribe before :meth:`StreamingSession.run`, call :meth:`result` after it. A step's
+    latency is from the moment its row was handed to the link to the first SERVO_OUTPUT_RAW
+    received (monotonic time of this machine) whose servo is within ``tolerance_us`` of the
+    expected PWM; it includes the uplink, the autopilot's loop, the SERVO_OUTPUT_RAW stream
+    period and the downlink, so it is an upper bound of the command-to-servo delay by up to one
+    stream period.
+
+    Parameters
+    ----------
+    link : MessageLink
+    servos : sequence of EchoServo
+        The streamed surfaces as the autopilot's servo outputs show them.
+    target_system : int
+        The autopilot's system id.
+    tolerance_us : float
+        A servo value within this of the expected PWM shows the row (integer µs rounding of the
+        RC input and of the servo mixing: ±2 µs).
+    """
+
+    def __init__(self, link: Any, servos: "list[EchoServo] | tuple[EchoServo, ...]", *, target_system: int = 1,
+                 tolerance_us: float = 2.0) -> None:
+        self.servos = tuple(servos)
+        self.tolerance_us = tolerance_us
+        self._target_system = target_system
+        self._frames: list[tuple[int, tuple[int, ...]]] = []
+        self._lock = threading.Lock()
+        self._unsubscribe = link.subscribe(self._on_message, types=("SERVO_OUTPUT_RAW",))
+
+    def _on_message(self, received: Any) -> None:
+        msg = received.msg
+        if msg.get_srcSystem() != self._target_system or getattr(msg, "port", 0) != 0:
+            return
+        values = tuple(int(getattr(msg, f"servo{s.servo}_raw", 0) or 0) for s in self.servos)
+        with self._lock:
+            self._frames.append((time.monotonic_ns(), values))
+
+    def close(self) -> None:
+        """Stop listening (idempotent)."""
+        unsubscribe, self._unsubscribe = self._unsubscribe, None
+        if unsubscribe is not None:
+            unsubscribe()
+
+    def expected_pwm(self, plan: StreamPlan) -> np.ndarray:
+        """The servo PWM each plan row should produce, shape (n_samples, len(servos))."""
+        columns = []
+        outputs = {o.surface: (k, o) for k, o in enumerate(plan.stream_map.outputs)}
+        for servo in self.servos:
+            if servo.surface not in outputs:
+                raise StreamMapError(f"echo servo of the {servo.surface}, which the stream map does not move")
+            k, out = outputs[servo.surface]
+            deflection = (plan.outputs[:, k] - out.trim) / out.scale_per_deg
+            columns.append(servo.pwm_trim + servo.pwm_per_deg * deflection)
+        return np.column_stack(columns)
+
+    def result(self, plan: StreamPlan, stream: StreamResult, *, hold_s: float = 0.03,
+               window_s: float = 0.1) -> EchoResult:
+        """Latency of every step of ``stream`` (a finished run of ``plan``).
+
+        A step's value is looked for from its send until ``window_s`` after the row that ends
+        its hold was sent (a later row changes the servo again).
+        """
+        self.close()
+        with self._lock:
+            frames = list(self._frames)
+        expected = self.expected_pwm(plan)
+        out = EchoResult(servo_messages=len(frames), hold_s=hold_s)
+        times = [t for t, _ in frames]
+        sends = stream.sent_ns
+        tol = self.tolerance_us
+        end_ns = sends[-1][1] + int(window_s * 1e9) if sends else 0
+        for position in range(1, len(sends)):
+            index, sent_at = sends[position]
+            row, previous = expected[index], expected[sends[position - 1][0]]
+            moved = np.abs(row - previous) > 2 * tol
+            if not moved.any():
+                continue
+            until = next((t for i, t in sends[position + 1:] if np.any(np.abs(expected[i] - row) > tol)), end_ns)
+            if (until - sent_at) / 1e9 < hold_s:
+                continue  # a ramp row: on the servos for less than hold_s
+            out.steps += 1
+            horizon = until + int(window_s * 1e9)
+            for t, values in frames[int(np.searchsorted(times, sent_at)):]:
+                if t > horizon:
+                    break
+                if all(abs(values[j] - row[j]) <= tol for j in np.flatnonzero(moved)):
+                    out.matched += 1
+                    out.latency_s.append((t - sent_at) / 1e9)
+                    break
+        return out
