@@ -233,7 +233,8 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
                              in ("completed", "aborted", "failed") and r, timeout_s=60,
                              what=f"the end of {manoeuvre_id}")
             results.append({"id": manoeuvre_id, "run": final["id"], "state": final["state"],
-                            "reason": final["reason"], "upload_s": t_uploaded - t_plan,
+                            "reason": final["reason"], "verdict": final.get("verdict", "absent"),
+                            "upload_s": t_uploaded - t_plan,
                             "prestart_waits": sorted(set(waited)), "run_s": time.monotonic() - t_started,
                             "total_s": time.monotonic() - t_plan})
             if (final["state"] == "aborted" and manoeuvre_id != ABORTED and len(retried) < 2
@@ -257,6 +258,7 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
               f"{' (' + r['reason'] + ')' if r['reason'] else ''}")
     states = {r["id"]: r["state"] for r in results}
     assert states == {**{m: "completed" for m in CARD if m != ABORTED}, ABORTED: "aborted"}, results
+    assert all(r["verdict"] is None for r in results), results  # no HAP-alpha quick look on another aircraft
 
     # the live stream: ArduPilot's standard messages, this aircraft's mode names, the watch armed
     telemetry = [m for m in live.of("telemetry") if m.get("v_tas_m_s") is not None]

@@ -79,7 +79,7 @@ def build_services(settings: Settings, *, vehicle: Any | None = None) -> Service
     identification = IdentificationService(
         db, flights, runs, settings.identification_dir, pool=estimations, quick_pool=heavy,
         queue=settings.identification_queue, workers=settings.identification_workers,
-        hub=hub)
+        hub=hub, quick_look=settings.aircraft_profile().name == "hap-alpha")
     services = Services(settings, db, audit, TokenStore(db), catalogue, cards, flights, runs, control,
                         hub, vehicle, heavy, identification, (estimations,))
     return services

@@ -72,10 +72,15 @@ class IdentificationService:
         Estimations queued or running at once, all flights together.
     workers : int
         Estimations running at once.
+    quick_look : bool
+        Give completed runs a quick-look verdict; off for an aircraft other than HAP-alpha (the
+        quick look identifies the HAP-alpha model: on another aircraft it would mean nothing).
     """
 
     def __init__(self, db: Database, flights: Any, runs: Any, work_dir: Path, *, pool: Any, quick_pool: Any,
-                 queue: int = 4, workers: int = 1, hub: Any = None) -> None:
+                 queue: int = 4, workers: int = 1, hub: Any = None,
+                 quick_look: bool = True) -> None:
+        self.quick_look = quick_look
         self._db = db
         self._flights = flights
         self._runs = runs
@@ -133,6 +138,8 @@ class IdentificationService:
         """Run listener (any thread): a run that just completed gets its quick-look verdict."""
         if run.state != "completed" or run.verdict is not None or run.flight_id is None or self._loop is None:
             return
+        if not self.quick_look:
+            return  # the quick look identifies the HAP-alpha model: no verdict for another aircraft
         flight = self._flights.get(run.flight_id)
         if not flight.recording_files:
             return  # the service runs without a vehicle: nothing was recorded
