@@ -65,6 +65,9 @@ def test_sign_in_refuses_a_bad_token_and_remembers_a_good_one(page, console_serv
 
 
 def test_abort_works_from_every_screen_by_button_and_space_bar(page, console_server):
+    # the session's server has its history (other tests abort as this viewer too): count ours only
+    before = max((e["id"] for e in api(console_server, "viewer", "GET", "/audit", params={"limit": 1}).json()),
+                 default=0)
     sign_in(page, console_server.tokens["viewer"])
     for screen in SCREENS:
         page.goto(f"/#{screen}")
@@ -96,7 +99,7 @@ def test_abort_works_from_every_screen_by_button_and_space_bar(page, console_ser
 
     # Every one of those aborts reached the service and is in its audit log, by vera.
     audit = api(console_server, "viewer", "GET", "/audit", params={"limit": 500}).json()
-    posted = [e for e in audit if e["actor"] == "vera" and e["target"] == "/api/v1/abort"]
+    posted = [e for e in audit if e["id"] > before and e["actor"] == "vera" and e["target"] == "/api/v1/abort"]
     assert len(posted) == 2 * len(SCREENS)
 
 
