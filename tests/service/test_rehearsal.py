@@ -7,7 +7,7 @@ import base64
 import pytest
 from tests.service.conftest import Api
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(600)  # 30+ rehearsals in niced heavy workers: a tenth of a core beside a CPU hog
 
 
 def test_every_table5_manoeuvre_rehearses_in_calm_air_without_a_false_abort(api: Api) -> None:
