@@ -15,6 +15,7 @@ import logging
 import math
 import os
 import re
+import socket
 import struct
 import threading
 import time
@@ -52,6 +53,10 @@ class Gcs:
     def __init__(self, port: int):
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
                                                source_component=190, dialect="common")
+        # A ground station's reader gets starved on a loaded machine (its GIL is shared with the
+        # test's FTP transfers); the kernel's default 208 kB buffer then drops the vehicle's
+        # datagrams, an ack among them. QGroundControl sizes its buffer for the same reason.
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
         self.mav = self.conn.mav
         self.messages: list[tuple[float, object]] = []
         self._cv = threading.Condition()
@@ -104,12 +109,27 @@ class Gcs:
                     raise AssertionError(f"no {mtype} within {timeout_s} s")
                 self._cv.wait(remaining)
 
-    def command(self, command: int, *params: float, confirmation: int = 0, timeout_s: float = 3.0):
-        """COMMAND_LONG to 1/1; returns (ack, statustexts received after the send up to the ack)."""
+    def command(self, command: int, *params: float, confirmation: int = 0, timeout_s: float = 6.0,
+                resend_s: float = 1.5):
+        """COMMAND_LONG to 1/1; returns (ack, statustexts received after the send up to the ack).
+
+        Like any MAVLink ground station it sends the command again, ``confirmation`` incremented,
+        when no ack came within ``resend_s`` (docs/protocol.md: the vehicle answers such a
+        retransmission from memory, without executing the command twice).
+        """
         p = list(params) + [0.0] * (7 - len(params))
         mark = self.mark()
-        self.send("command_long_send", 1, 1, command, confirmation, *p)
-        ack = self.wait("COMMAND_ACK", lambda m: m.command == command, since=mark, timeout_s=timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.send("command_long_send", 1, 1, command, confirmation % 256, *p)
+            wait_s = min(resend_s, deadline - time.monotonic())
+            try:
+                ack = self.wait("COMMAND_ACK", lambda m: m.command == command, since=mark, timeout_s=wait_s)
+                break
+            except AssertionError:
+                if time.monotonic() >= deadline:
+                    raise AssertionError(f"no COMMAND_ACK for {command} within {timeout_s} s") from None
+                confirmation += 1
         texts = []
         for m in self.since(mark):
             if m is ack:
