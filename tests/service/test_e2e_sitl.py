@@ -266,22 +266,50 @@ def test_killed_mid_flight_restart_loses_nothing_and_shows_the_run_interrupted(t
     assert {m.name for m in reader.iter_metadata()} >= {"flight"}
 
 
-def test_abort_during_upload_stops_before_the_vehicle_loads_anything(sitl_api: Api) -> None:
-    api = sitl_api
-    sweep = next(m["id"] for m in api.get("/catalogue").json() if m["kind"] == "sweep")  # the largest tables
-    api.post("/flights", json={"name": "FT"})
-    run_id = api.post("/runs", json={"manoeuvre_id": sweep}).json()["id"]
-    result: dict = {}
-    uploader = threading.Thread(target=lambda: result.update(r=api.post(f"/runs/{run_id}/upload")))
-    uploader.start()
-    deadline = time.monotonic() + 10
-    while api.get(f"/runs/{run_id}").json()["state"] != "uploading":
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
-    assert api.post("/abort", "viewer", json={"reason": "stop the upload"}).json()["run_state"] == "aborted"
-    uploader.join(timeout=60)
-    r = result["r"]
-    assert r.status_code == 409 and r.json()["state"] == "aborted", r.text
-    sent = [e["detail"].get("command") for e in api.get("/audit", params={"action": "vehicle.command_sent",
-                                                                          "limit": 1000}).json()]
-    assert "VERIFY" not in sent and "ABORT" in sent
+def test_abort_during_upload_stops_before_the_vehicle_loads_anything(tmp_path, tokens) -> None:
+    """The upload is held on the wire (a relay loses the ground station's FTP requests while the
+    test says so), so the abort lands mid-transfer every time, not when a race lets it."""
+    from sim_bridge.autopilot.runner import SitlVehicle
+    from sim_bridge.model import FlexibleHapSim
+    from tests.vehicle.relay import LossyUdpRelay
+
+    hold_ftp = threading.Event()
+    hold_ftp.set()
+    is_ftp = lambda m: m.get_type() == "FILE_TRANSFER_PROTOCOL"  # noqa: E731
+    is_load = lambda m: m.get_type() == "COMMAND_LONG" and m.command == 31010  # noqa: E731
+    vehicle = SitlVehicle(FlexibleHapSim(seed=3), "udpin:127.0.0.1:0")
+    vehicle.start()
+    relay = LossyUdpRelay(vehicle.local_address, drop=lambda m: hold_ftp.is_set() and is_ftp(m) or is_load(m))
+    settings = Settings(data_dir=tmp_path / "data", vehicle_mode="connect",
+                        mavlink=f"udpout:127.0.0.1:{relay.address[1]}")
+    try:
+        with TestClient(create_app(settings)) as client:
+            assert client.app.state.services.vehicle.wait_link(timeout_s=30.0)
+            api = Api(client, tokens)
+            api.post("/flights", json={"name": "FT"})
+            run_id = api.post("/runs", json={"manoeuvre_id": "stab-13211-short-up"}).json()["id"]
+            result: dict = {}
+            uploader = threading.Thread(target=lambda: result.update(r=api.post(f"/runs/{run_id}/upload")))
+            uploader.start()
+            # the run is uploading and its transfer cannot finish: every FTP request is held
+            wait_state(api, run_id, {"uploading"}, timeout_s=60.0)
+            relay.wait_dropped(is_ftp, 1, timeout_s=60.0)
+            assert api.get(f"/runs/{run_id}").json()["state"] == "uploading"
+            aborted = api.post("/abort", "viewer", json={"reason": "stop the upload"}).json()
+            assert aborted["run_state"] == "aborted" and aborted["acked"] is True, aborted
+            hold_ftp.clear()
+            uploader.join(timeout=120)
+            assert not uploader.is_alive()
+            r = result["r"]
+            assert r.status_code == 409 and r.json()["state"] == "aborted", r.text
+            sent = [e["detail"].get("command") for e in api.get("/audit", params={
+                "action": "vehicle.command_sent", "limit": 1000}).json()]
+            assert "VERIFY" not in sent and "ABORT" in sent
+            assert api.get(f"/runs/{run_id}").json()["state"] == "aborted"
+        # on the wire: the relay passes LOAD/VERIFY on to the vehicle never (it would drop and
+        # count one), and the vehicle's player has no table
+        assert not [m for m in relay.dropped if is_load(m)]
+        assert vehicle.core.player.state.name in ("IDLE", "ABORTED"), vehicle.core.player.state
+    finally:
+        relay.close()
+        vehicle.close()
