@@ -111,7 +111,8 @@ _PROTOCOL_ARRAYS = (
     (1, "FHP", (("fhp.v_tas", "m/s"), ("fhp.alpha", "deg"), ("fhp.beta", "deg"), ("fhp.p_static", "Pa"), ("fhp.p_total", "Pa"))),
     (2, "SURF", (("surf.cmd_stabiliser", "deg"), ("surf.cmd_aileron", "deg"), ("surf.cmd_rudder", "deg"),
                  ("surf.act_stabiliser", "deg"), ("surf.act_aileron", "deg"), ("surf.act_rudder", "deg"))),
-    (5, "AIR", (("air.n_z", "-"), ("air.v_tas", "m/s"), ("air.alpha", "deg"), ("air.beta", "deg"))),
+    (5, "AIR", (("air.nz", "-"), ("air.v_tas", "m/s"), ("air.alpha", "deg"), ("air.beta", "deg"),
+                ("air.ax", "m/s^2"), ("air.ay", "m/s^2"), ("air.az", "m/s^2"))),
 )
 
 

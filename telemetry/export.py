@@ -250,9 +250,9 @@ def _peaks(table: SliceTable, envelope: dict[str, float] | None = None) -> dict[
         "phi_peak_rad": peak_abs("z_phi_rad"), "theta_peak_rad": peak_abs("z_theta_rad"),
         "az_peak_m_s2": peak_abs("z_az_m_s2"),
     }
-    if "air.n_z" in table.columns:
-        row["n_z_min"] = extreme("air.n_z", np.nanmin)
-        row["n_z_max"] = extreme("air.n_z", np.nanmax)
+    if "air.nz" in table.columns:
+        row["n_z_min"] = extreme("air.nz", np.nanmin)
+        row["n_z_max"] = extreme("air.nz", np.nanmax)
     return row
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from telemetry.channels import ChannelMap
 from telemetry.export import SPEED_ENVELOPE_M_S, export_recording
 from telemetry.recording.reading import Recording
 from telemetry.recording.errors import ManoeuvreNotFound, RecordingError
@@ -125,3 +126,24 @@ def test_demo_plots_still_get_degrees_from_the_si_slices(flight, tmp_path):
     inside = (table.t_s > 0.1) & (table.t_s < 2.9)
     assert np.allclose(channels["alpha_deg"][inside], 2.0 + 0.3 * 5.0, atol=0.1)
     assert np.allclose(channels["q_deg_s"], np.degrees(table.columns["z_q_rad_s"]), equal_nan=True)
+
+
+def test_the_fallback_layout_names_the_sitls_own_channels():
+    """docs/protocol.md's FHP, SURF and AIR arrays, used when the vehicle's map cannot be read,
+    carry the names and units the SITL publishes (the export looks them up by name)."""
+    from sim_bridge.model import FlexibleHapSim
+
+    fallback = ChannelMap.protocol_default()
+    published = {a.array_id: a for a in FlexibleHapSim(seed=1).channel_map()}
+    for array in fallback.arrays.values():
+        theirs = published[array.array_id]
+        assert [(c.name, c.unit) for c in array.channels] == [(c.name, c.unit) for c in theirs.channels], array.name
+
+
+def test_the_summary_gives_the_load_factor_range(flight, tmp_path):
+    export_recording(flight, tmp_path, fmt="csv", rate_hz=50.0)
+    with open(tmp_path / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    # the synthetic AIR array: n_z = 1 + 0.02 * commanded stabiliser (deg), the 13211 at 5 deg both ways
+    assert float(rows[0]["n_z_max"]) == pytest.approx(1.0 + 0.02 * 5.0, abs=1e-4)
+    assert float(rows[0]["n_z_min"]) == pytest.approx(1.0 - 0.02 * 5.0, abs=1e-4)
