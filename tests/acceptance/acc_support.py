@@ -69,10 +69,15 @@ class Background:
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._cv:
-                self.lines.append(line.rstrip("\n"))
-                self._cv.notify_all()
+        try:
+            for line in self.proc.stdout:
+                with self._cv:
+                    self.lines.append(line.rstrip("\n"))
+                    self._cv.notify_all()
+        except (ValueError, OSError):
+            # stop() closes the pipe after its join timeout while a child of the process (the
+            # safety or recorder process, same session) may still hold the write end open
+            pass
         with self._cv:
             self._cv.notify_all()
 
