@@ -120,7 +120,10 @@ class Background:
                 except subprocess.TimeoutExpired:
                     continue
         self._reader.join(2.0)
-        if self.proc.stdout is not None:
+        # Close the pipe only once the reader has seen its end. A child of the process that
+        # outlived it still holds the write end, and closing a file another thread is blocked
+        # reading waits for that read: the test would hang where pytest-timeout cannot reach it.
+        if self.proc.stdout is not None and not self._reader.is_alive():
             self.proc.stdout.close()
         return self.proc.returncode
 

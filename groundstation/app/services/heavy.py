@@ -42,7 +42,7 @@ class Busy(ServiceError):
     code = "busy"
 
 
-def _worker_init(base_nice: int) -> None:
+def _worker_init(base_nice: int, service_pid: int) -> None:
     try:  # absolute: the pool is started from the event loop's thread, which may run raised
         os.setpriority(os.PRIO_PROCESS, 0, min(19, base_nice + _NICE))
     except OSError:
@@ -50,12 +50,13 @@ def _worker_init(base_nice: int) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group; the service ends the pool
-    parent = os.getppid()
 
     def die_with_the_service() -> None:  # a killed service must not leave workers behind
         import time
 
-        while os.getppid() == parent:
+        # the service's pid comes from the service: a worker that starts after the service was
+        # killed already has init as its parent, and must end at once, not watch init forever
+        while os.getppid() == service_pid:
             time.sleep(1.0)
         os._exit(0)
 
@@ -97,7 +98,7 @@ class HeavyWork:
         with self._pool_lock:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_worker_init, initargs=(self._base_nice,))
+                                                 initializer=_worker_init, initargs=(self._base_nice, os.getpid()))
             return self._pool
 
     def full(self) -> bool:
