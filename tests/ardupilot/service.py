@@ -105,7 +105,9 @@ class Serve:
             except subprocess.TimeoutExpired:
                 continue
         self._reader.join(2.0)
-        if self.proc.stdout is not None:
+        # only once the reader saw the end: closing under a blocked read (a child still holding
+        # the pipe) waits for that read, out of pytest-timeout's reach
+        if self.proc.stdout is not None and not self._reader.is_alive():
             self.proc.stdout.close()
         return self.proc.returncode
 

@@ -56,7 +56,8 @@ def sitl():
         proc.wait(10)
         reader.join(5)
         assert proc.stdout is not None
-        proc.stdout.close()
+        if not reader.is_alive():  # closing under a blocked read would hang (a child holds the pipe)
+            proc.stdout.close()
 
 
 def test_serve_forwards_the_vehicle_to_two_ground_stations_and_their_requests_back(sitl, tmp_path):
