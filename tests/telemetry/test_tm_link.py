@@ -168,8 +168,10 @@ def test_wait_for_raises_link_timeout_and_honours_condition(udp_link, vehicle):
         for i in range(5):
             vehicle.send(attitude(i))
 
-    threading.Thread(target=later).start()
+    sender = threading.Thread(target=later)
+    sender.start()
     got = udp_link.wait_for("ATTITUDE", timeout_s=2.0, condition=lambda m: m.time_boot_ms == 3)
+    sender.join(10.0)  # its last send must not meet the vehicle socket closed by the teardown
     assert got.msg.time_boot_ms == 3
     assert isinstance(LinkTimeout("x"), TimeoutError)
 
