@@ -42,8 +42,13 @@ from sysid.reproduce import SITL_HOLD  # noqa: E402
 OUTPUTS = ("V_TAS", "alpha", "beta", "p", "q", "r", "Phi", "Theta", "a_x", "a_y", "a_z")
 
 
-def fly_on_the_model(seed: int = 1, free_s: float = 8.0) -> list[ManoeuvreData]:
-    """The card on FlexibleHapSim (turbulence), c.g. outputs as the recording gives them."""
+def fly_on_the_model(seed: int = 1, free_s: float = 8.0, *, turbulence: bool = True, sensor_noise: bool = True,
+                     scale: float = 1.0, patches=()) -> list[ManoeuvreData]:
+    """The card on FlexibleHapSim, c.g. outputs as the recording gives them.
+
+    ``scale`` multiplies every input (deg); each of ``patches`` is called with the model's
+    ``Dynamics`` before the flight (benchmarks/study_sysid_bias.py switches terms off).
+    """
     from manoeuvre_lib import load_catalogue, render_table
     from sim_bridge.api import SurfaceCommand
     from sim_bridge.model import FlexibleHapSim
@@ -52,9 +57,13 @@ def fly_on_the_model(seed: int = 1, free_s: float = 8.0) -> list[ManoeuvreData]:
     data = []
     for k, mid in enumerate(FIRST_FLIGHT_CARD):
         table = render_table(catalogue[mid].spec, rate_hz=100.0)
-        sim = FlexibleHapSim(dt_s=0.01, seed=seed * 100 + k, turbulence=True)
+        sim = FlexibleHapSim(dt_s=0.01, seed=seed * 100 + k, turbulence=turbulence, sensor_noise=sensor_noise)
+        for patch in patches:
+            patch(sim._dyn)  # noqa: SLF001 - a study switches model terms off
         g, a0 = sim.params.g_m_s2, math.radians(sim.params.alpha_trim_deg)
-        rows = list(zip(table.stabiliser_deg, table.aileron_deg, table.rudder_deg)) + [(0.0, 0.0, 0.0)] * int(free_s * 100)
+        rows = [(s * scale, a * scale, r * scale)
+                for s, a, r in zip(table.stabiliser_deg, table.aileron_deg, table.rudder_deg)]
+        rows += [(0.0, 0.0, 0.0)] * int(free_s * 100)
         t, u, z = [], [], []
         state = sim.reset()
         for i in range(len(rows) + 1):

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import math
 import sys
 import textwrap
 import time
@@ -30,10 +29,7 @@ import types
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
-
-OUTPUTS = ("V_TAS", "alpha", "beta", "p", "q", "r", "Phi", "Theta", "a_x", "a_y", "a_z")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def _fixed_dynamic_pressure(dynamics) -> None:
@@ -66,42 +62,6 @@ VARIANTS = {
 }
 
 
-def fly_card(patches, scale: float, free_s: float = 8.0):
-    """The first-flight card on FlexibleHapSim without turbulence or noise, c.g. outputs (SI)."""
-    from manoeuvre_lib import load_catalogue, render_table
-    from sim_bridge.api import SurfaceCommand
-    from sim_bridge.model import FlexibleHapSim
-    from sysid import ManoeuvreData
-    from sysid.flight import FIRST_FLIGHT_CARD
-
-    catalogue = load_catalogue()
-    data = []
-    for k, mid in enumerate(FIRST_FLIGHT_CARD):
-        table = render_table(catalogue[mid].spec, rate_hz=100.0)
-        sim = FlexibleHapSim(dt_s=0.01, seed=k, turbulence=False, sensor_noise=False)
-        for patch in patches:
-            patch(sim._dyn)  # noqa: SLF001 - the study switches model terms off
-        g, a0 = sim.params.g_m_s2, math.radians(sim.params.alpha_trim_deg)
-        rows = [(s * scale, a * scale, r * scale)
-                for s, a, r in zip(table.stabiliser_deg, table.aileron_deg, table.rudder_deg)]
-        rows += [(0.0, 0.0, 0.0)] * int(free_s * 100)
-        t, u, z = [], [], []
-        state = sim.reset()
-        for i in range(len(rows) + 1):
-            if i:
-                state = sim.step(SurfaceCommand(*rows[i - 1]))
-            s = sim.sensors()
-            th, ph = state.theta_rad - a0, state.phi_rad
-            z.append([s["air.v_tas"], math.radians(s["air.alpha"]), math.radians(s["air.beta"]), s["imu.xgyro"],
-                      s["imu.ygyro"], s["imu.zgyro"], ph, state.theta_rad, s["air.ax"] - g * math.sin(th),
-                      s["air.ay"] + g * math.cos(th) * math.sin(ph), s["air.az"] + g * math.cos(th) * math.cos(ph)])
-            u.append(np.radians([state.surfaces.stabiliser_deg, state.surfaces.aileron_deg,
-                                 state.surfaces.rudder_deg]))
-            t.append(state.t_s)
-        data.append(ManoeuvreData(mid, np.array(t), np.array(u), np.array(z), OUTPUTS))
-    return data
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="*", metavar="VARIANT",
@@ -113,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     args.variants = args.variants or list(VARIANTS)
     from threadpoolctl import threadpool_limits
 
+    from bench_sysid import fly_on_the_model
     from sim_bridge.model.linearise import linearise_sitl
     from sysid import EstimationOptions, estimate, initial_values, sitl_structure, table6_names
     from sysid.reproduce import SITL_HOLD
@@ -127,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.variants:
         patches, scale = VARIANTS[name]
         t0 = time.perf_counter()
-        data = fly_card(patches, scale)
+        data = fly_on_the_model(turbulence=False, sensor_noise=False, scale=scale, patches=patches)
         with threadpool_limits(limits=1, user_api="blas"):
             est = estimate(start, data, table6_names(), options=EstimationOptions(hold=SITL_HOLD, method="oe"))
         print(f"== {name} (inputs x{scale:g}; {time.perf_counter() - t0:.0f} s; {est.message})")
