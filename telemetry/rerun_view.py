@@ -24,11 +24,15 @@ Errors::
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import math
+import os
 import shutil
+import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -156,9 +160,10 @@ class RerunView:
         if mode.kind == "connect":
             self._rec.connect_grpc(mode.target)
             return mode.target
-        rerun_cli = shutil.which("rerun") or str(Path(__import__("sys").executable).with_name("rerun"))
-        self._server = subprocess.Popen([rerun_cli, "--serve-grpc", "--bind", mode.bind, "--port", mode.target],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # Its own session: close() stops the server with every process it started, and a Ctrl-C
+        # meant for hapgs does not reach it before hapgs has sent what it buffered.
+        self._server = subprocess.Popen([_rerun_server_executable(), "--serve-grpc", "--bind", mode.bind, "--port", mode.target],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         host = "127.0.0.1" if mode.bind in ("0.0.0.0", "::") else mode.bind
         _wait_for_port(host, int(mode.target), timeout_s=15.0)
         url = f"rerun+http://{host}:{mode.target}/proxy"
@@ -283,8 +288,41 @@ class RerunView:
         self._rec.flush()
         self._rec.disconnect()
         if self._server is not None:
-            self._server.terminate()
-            self._server.wait(timeout=10)
+            _stop_process_group(self._server, timeout_s=10.0)
+
+
+def _rerun_server_executable() -> str:
+    """Path of the native ``rerun`` binary of the installed rerun-sdk.
+
+    The ``rerun`` on PATH is a Python wrapper that runs the binary as its child and does not
+    pass a SIGTERM on: terminating the wrapper left the server running (and holding its port)
+    after every ``--rerun serve``. Falls back to the wrapper where the binary is not found.
+    """
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        native = Path(spec.origin).with_name("rerun")
+        if native.is_file() and os.access(native, os.X_OK):
+            return str(native)
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+
+
+def _stop_process_group(proc: subprocess.Popen[bytes], *, timeout_s: float) -> None:
+    """SIGTERM the session ``proc`` leads, SIGKILL what is left after ``timeout_s``; reap ``proc``."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=timeout_s)
+            if sig == signal.SIGTERM:  # the leader is gone; make sure nothing it started stays
+                os.killpg(proc.pid, signal.SIGKILL)
+            break
+        except ProcessLookupError:
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    proc.wait()
 
 
 def _free_port() -> int:

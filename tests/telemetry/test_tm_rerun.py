@@ -140,12 +140,33 @@ def test_serve_binds_loopback_only(tmp_path):
     view = RerunView(parse_rerun_mode(["serve", str(port)]))
     try:
         assert view.where == f"rerun+http://127.0.0.1:{port}/proxy"
-        listening = [line.split()[1] for line in Path("/proc/net/tcp").read_text().splitlines()[1:] if line.split()[3] == "0A"]
-        ours = [addr for addr in listening if int(addr.split(":")[1], 16) == port]
-        assert ours == ["0100007F:%04X" % port]  # 127.0.0.1 only, not 0.0.0.0
+        assert _listening_on(port) == ["0100007F:%04X" % port]  # 127.0.0.1 only, not 0.0.0.0
         view.add_samples(time.time_ns(), {"fhp.v_tas": 10.0})
+        server_session = view._server.pid
+        assert _session_members(server_session)  # the server runs in a session of its own
     finally:
         view.close()
+    # The server and everything it started end with the view: the pip `rerun` wrapper used to be
+    # terminated alone, leaving the native server orphaned and holding the port.
+    assert _session_members(server_session) == []
+    assert _listening_on(port) == []
+
+
+def _listening_on(port: int) -> list[str]:
+    listening = [line.split()[1] for line in Path("/proc/net/tcp").read_text().splitlines()[1:] if line.split()[3] == "0A"]
+    return [addr for addr in listening if int(addr.split(":")[1], 16) == port]
+
+
+def _session_members(session_id: int) -> list[int]:
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:  # the process ended while we looked
+            continue
+        if int(fields[3]) == session_id and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
 
 
 def test_rerun_mcap_convert_decodes_the_recording_field_by_field(tmp_path):
