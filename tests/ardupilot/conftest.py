@@ -1,4 +1,4 @@
-"""One real ArduPlane SITL for the whole ArduPilot test session (see arduplane.py).
+"""One real ArduPlane SITL for all the ArduPilot tests (see arduplane.py), stopped after the last of them.
 
 Sharing is sound here because every test sets the player parameters it relies on and leaves
 the aircraft in steady CRUISE (a flight test that disturbs it waits for it to settle again), and
@@ -67,7 +67,7 @@ class InstallOutcome:
     duration_s: float
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def ardupilot_sitl():
     reason = bundle_missing_reason()
     if reason:
@@ -79,7 +79,7 @@ def ardupilot_sitl():
         sitl.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def installed(ardupilot_sitl) -> InstallOutcome:
     """``hapgs ardupilot install --mavlink tcp:127.0.0.1:<SERIAL1>`` through the CLI entry point."""
     out = io.StringIO()
@@ -89,7 +89,7 @@ def installed(ardupilot_sitl) -> InstallOutcome:
     return InstallOutcome(code, out.getvalue(), time.monotonic() - t0)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def plane(ardupilot_sitl, installed):
     if installed.exit_code != 0:
         pytest.fail(f"install failed ({installed.exit_code}):\n{installed.output}\n{ardupilot_sitl.log_tail()}")
@@ -109,13 +109,13 @@ def player(plane):
     return plane
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def client(plane):
     with VehicleClient(plane.link, command_timeout_s=1.0, command_retries=3) as c:
         yield c
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def airborne(plane):
     """In steady CRUISE at ~100 m, then at SIM_SPEEDUP 1 for faithful Lua timing."""
     plane.take_off_to_cruise()
