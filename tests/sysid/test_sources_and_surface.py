@@ -64,7 +64,7 @@ def test_the_public_surface_exists_and_the_examples_run():
 
     modules = [importlib.import_module(f"sysid.{name}") for name in ("structure", "simulate", "data", "estimate",
                                                                       "quicklook", "riccati", "filter_error",
-                                                                      "amplitude")]
+                                                                      "amplitude", "qbar")]
     failures = sum(doctest.testmod(m, optionflags=doctest.NORMALIZE_WHITESPACE).failed for m in modules)
     assert failures == 0
 
