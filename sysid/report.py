@@ -40,6 +40,16 @@ def sitl_truth() -> dict[str, float]:
     return {n: truth.value(n) for n in table6_names()}
 
 
+def _derivative_label(structure, name: str) -> str:
+    """``∂ṙ/∂(dV*zeta)`` for an element outside Table 6 (B and D only: inputs have names)."""
+    matrix, i, j = structure.locate(name)
+    if matrix == "B":
+        return f"∂{structure.state_names[i]}'/∂{structure.input_names[j]}"
+    if matrix == "D":
+        return f"∂{structure.output_names[i]}/∂{structure.input_names[j]}"
+    return ""
+
+
 def _flag_text(p) -> str:
     """``ok``, or the flag in capitals with its reason (an element never printed as a confident number)."""
     if p.flag == "ok":
@@ -58,12 +68,13 @@ def table6_rows(est: Estimate, *, truth: Mapping[str, float] | None = None) -> l
     rows = []
     for p in est.parameters:
         paper = PAPER_TABLE6.get(p.name)
+        derivative = paper.derivative if paper else _derivative_label(est.structure, p.name)
         true = truth.get(p.name) if truth else None
         sigma = p.std_reported
         distance = (p.estimate - true) / sigma if true is not None and math.isfinite(sigma) and sigma > 0 else None
         rows.append({
             "parameter": p.name,
-            "derivative": paper.derivative if paper else "",
+            "derivative": derivative,
             "linear_model": TABLE6[p.name][0] if p.name in TABLE6 else None,
             "start": p.start,
             "estimate": p.estimate,

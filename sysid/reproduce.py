@@ -10,6 +10,9 @@ Beyond the paper, each as its own estimate beside it:
 
 ``sensor``     the same flight from the instruments (five-hole probe 4 m right, IMU 2 m ahead)
                with the kinematic corrections to the c.g.;
+``qbar``       the paper's card and elements, the model given the yaw moment's second-order
+               dynamic-pressure terms (ΔV/V₀)·(β, p, r, ξ, ζ) as measured pseudo-inputs
+               (:mod:`sysid.qbar`): 5 more free elements, the 20 keep their meaning;
 ``sweeps``     the card plus the six frequency sweeps (flown after it in the same recording);
 ``asymmetry``  the first and the second direction of each manoeuvre pair estimated apart.
 """
@@ -25,13 +28,14 @@ from .amplitude import AmplitudeCheck, amplitude_check, apply_amplitude_check
 from .estimate import Estimate, EstimationOptions, estimate
 from .flight import FIRST_FLIGHT_CARD, SWEEP_ENTRIES, FlightReport, fly_card
 from .paper import initial_values
+from .qbar import augment_manoeuvres, augment_structure, sitl_terms, term_names
 from .quicklook import Verdict, assess
 from .sources import load_manoeuvres
 from .structure import sitl_structure, table6_names
 
 __all__ = ["Reproduction", "reproduce", "VARIANTS", "FIRST_DIRECTION", "SECOND_DIRECTION"]
 
-VARIANTS = ("paper", "sensor", "sweeps", "asymmetry")
+VARIANTS = ("paper", "qbar", "sensor", "sweeps", "asymmetry")
 FIRST_DIRECTION = tuple(m for m in FIRST_FLIGHT_CARD if m.endswith(("-up", "-left")))
 SECOND_DIRECTION = tuple(m for m in FIRST_FLIGHT_CARD if m.endswith(("-down", "-right")))
 #: the SITL publishes the surface position the last step flew with (sysid.simulate, "zoh-end")
@@ -78,7 +82,7 @@ def reproduce(out_dir: str | Path, *, variants: Sequence[str] = ("paper",), seed
     method : {"fem", "oe"}
         Filter error (default) or output error (:data:`sysid.estimate.METHODS`).
     check_amplitude : bool
-        Run the amplitude check on the paper, sensor and sweeps variants.
+        Run the amplitude check on the paper, qbar, sensor and sweeps variants.
     progress : callable, optional
         One line per step.
     """
@@ -113,6 +117,8 @@ def reproduce(out_dir: str | Path, *, variants: Sequence[str] = ("paper",), seed
     runs: list[tuple[str, list]] = []
     if "paper" in variants:
         runs.append(("paper", card))
+    if "qbar" in variants:
+        runs.append(("qbar", card))
     if "sensor" in variants:
         sensor = [m for m in load_manoeuvres([path], level="sensor") if m.name in FIRST_FLIGHT_CARD]
         runs.append(("sensor", sensor))
@@ -122,15 +128,21 @@ def reproduce(out_dir: str | Path, *, variants: Sequence[str] = ("paper",), seed
         runs.append(("first-direction", [m for m in card if m.name in FIRST_DIRECTION]))
         runs.append(("second-direction", [m for m in card if m.name in SECOND_DIRECTION]))
     checks: dict[str, AmplitudeCheck] = {}
+    terms = sitl_terms()
     for label, data in runs:
-        say(f"estimating the 20 Table 6 elements ({method}): {label} ({len(data)} manoeuvres)")
+        model, free = start, list(names)
+        if label == "qbar":
+            model, free = augment_structure(start, terms), free + list(term_names(start, terms))
+            data = augment_manoeuvres(data, start, terms)
+        say(f"estimating the 20 Table 6 elements ({method}): {label} ({len(data)} manoeuvres"
+            + (f", {len(free) - len(names)} dynamic-pressure terms" if label == "qbar" else "") + ")")
         t0 = time.monotonic()
-        est = estimate(start, data, names, options=options)
+        est = estimate(model, data, free, options=options)
         timings[f"estimate:{label}"] = time.monotonic() - t0
         say(f"  {est.message} ({timings[f'estimate:{label}']:.1f} s)")
-        if check_amplitude and label in ("paper", "sensor", "sweeps"):
+        if check_amplitude and label in ("paper", "qbar", "sensor", "sweeps"):
             t0 = time.monotonic()
-            checks[label] = amplitude_check(est.structure, data, names, options=options, full=est)
+            checks[label] = amplitude_check(est.structure, data, free, options=options, full=est)
             est = apply_amplitude_check(est, checks[label])
             timings[f"amplitude:{label}"] = time.monotonic() - t0
             say(f"  amplitude check: {', '.join(checks[label].flagged) or 'nothing'} amplitude-dependent "

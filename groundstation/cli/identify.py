@@ -4,9 +4,9 @@ Usage::
 
     hapgs identify SOURCE... [--free a_4_4,b_4_2,...|--free table6]
                    [--start linear|initial|estimated|FILE.json] [--manoeuvres ID,...]
-                   [--method fem|oe] [--no-amplitude-check]
+                   [--method fem|oe] [--no-amplitude-check] [--qbar-terms r|p,r]
                    [--level cg|sensor] [--hold zoh-end|zoh|foh] [--verdicts] [--json] [--out DIR]
-    hapgs table6 [--out DIR] [--seed S] [--variants paper,sensor,sweeps,asymmetry] [--method fem|oe]
+    hapgs table6 [--out DIR] [--seed S] [--variants paper,qbar,sensor,sweeps,asymmetry] [--method fem|oe]
                  [--no-amplitude-check] [--recording FILE.mcap] [--json]
     hapgs identifiability ID [ID ...] | --card first-flight [--sweeps] [--json]
 
@@ -15,7 +15,9 @@ their events) or folders of ``hapgs export`` CSV slices by maximum likelihood �
 filter-error method (process noise for the turbulence; default) or output error
 (``--method oe``) — starting from the SITL's model with the free elements at the ``--start``
 column, then checks every element for amplitude dependence where an input was flown at two
-amplitudes (``--no-amplitude-check`` skips it). ``--json``
+amplitudes (``--no-amplitude-check`` skips it). ``--qbar-terms r`` gives the yaw-moment row
+(``p,r``: also the roll row) the second-order dynamic-pressure terms (ΔV/V₀)·(β, p, r, ξ, ζ) as
+measured pseudo-inputs with free elements (``sysid.qbar``; V₀ the SITL's trim). ``--json``
 prints ``{"parameters": [{"name", "start", "estimate", "std", "relative_error", ...}],
 "fit": {...}, "iterations": N, "converged": bool}``; ``--out`` writes ``table.csv``,
 ``table.md`` and the plots; ``--verdicts`` adds the quick-look verdict of every manoeuvre.
@@ -94,6 +96,21 @@ def start_values(spec: str, free: list[str]) -> dict[str, float]:
     return values
 
 
+def _qbar_terms(text: str | None):
+    """``--qbar-terms r`` / ``p,r`` → the SITL's DynamicPressureTerms, or None."""
+    if not text:
+        return None
+    from sysid.qbar import sitl_terms
+
+    rows = [r.strip() for r in text.split(",") if r.strip()]
+    allowed = ("p", "r")  # the lateral moment rows: the factors are the lateral quantities
+    bad = [r for r in rows if r not in allowed]
+    if not rows or bad:
+        raise ValueError(f"--qbar-terms: rows are comma-separated moment states out of {', '.join(allowed)} "
+                         f"(e.g. 'r' or 'p,r'), got {text!r}")
+    return sitl_terms(rows=tuple(dict.fromkeys(rows)))
+
+
 def _number(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -111,11 +128,18 @@ def _handle_identify(args: argparse.Namespace) -> int:
     base = sitl_structure("sitl")
     for name in free:
         base.locate(name)  # ParameterNameError (a ValueError) names the bad one before any reading
+    terms = _qbar_terms(args.qbar_terms)
     start = base.with_values(start_values(args.start, free))
     ids = [m.strip() for m in args.manoeuvres.split(",") if m.strip()] if args.manoeuvres else None
     data = load_manoeuvres(args.sources, manoeuvre_ids=ids, level=args.level)
     if not data:
         raise DataError("no manoeuvres in the sources")
+    if terms is not None:
+        from sysid.qbar import augment_manoeuvres, augment_structure, term_names
+
+        data = augment_manoeuvres(data, start, terms)
+        free = free + [n for n in term_names(start, terms) if n not in free]
+        start = augment_structure(start, terms)
     options = EstimationOptions(hold=args.hold, method=args.method)
     est = estimate(start, data, free, options=options)
     if args.amplitude_check:
@@ -178,7 +202,7 @@ def _handle_table6(args: argparse.Namespace) -> int:
                                   "estimate": est.to_dict()}
         if not args.json:
             print(f"\n== Table 6, {label} ({len(est.manoeuvres)} manoeuvres, {est.method}, {est.message}) ==")
-            print(format_table(rows, paper=(label == "paper")))
+            print(format_table(rows, paper=(label in ("paper", "qbar"))))
     doc["verdicts"] = [v.to_dict() for v in result.verdicts]
     if args.json:
         json.dump(doc, sys.stdout, indent=2, allow_nan=False)
@@ -241,6 +265,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="fem: filter error, process noise for turbulence (default); oe: output error")
     p.add_argument("--no-amplitude-check", dest="amplitude_check", action="store_false",
                    help="skip the check for amplitude-dependent (non-linear) elements")
+    p.add_argument("--qbar-terms", default=None, metavar="ROWS", dest="qbar_terms",
+                   help="add the dynamic-pressure terms (ΔV/V₀)·(β, p, r, ξ, ζ) to these moment rows: r, p,r ...")
     p.add_argument("--level", choices=LEVELS, default="cg", help="c.g. quantities (default) or sensor data")
     p.add_argument("--hold", choices=HOLDS, default="zoh-end",
                    help="input between samples (default zoh-end, the hapgs SITL's convention)")
@@ -252,8 +278,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t = subparsers.add_parser("table6", help="reproduce the paper's section 6.2 / Table 6 on the lockstep SITL")
     t.add_argument("--out", default="table6-out", metavar="DIR", help="folder for the recording, tables, plots")
     t.add_argument("--seed", type=int, default=1, help="turbulence and sensor seed (default 1)")
-    t.add_argument("--variants", default="paper,sensor,sweeps,asymmetry",
-                   help="comma-separated: paper, sensor, sweeps, asymmetry (default all)")
+    t.add_argument("--variants", default="paper,qbar,sensor,sweeps,asymmetry",
+                   help="comma-separated: paper, qbar, sensor, sweeps, asymmetry (default all)")
     t.add_argument("--settle-s", type=float, default=10.0, dest="settle_s", help="HOLD before each entry, s")
     t.add_argument("--recording", default=None, metavar="FILE.mcap", help="identify this recording, do not fly")
     t.add_argument("--method", choices=METHODS_CLI, default="fem",

@@ -97,6 +97,7 @@ def test_an_unexcited_element_is_flagged_not_confident(recording):
     (["--free", "q_1_1"], "not a matrix element"),
     (["--manoeuvres", "stab-doublet-up"], "not in the sources"),
     (["--start", "nowhere.json"], "neither linear, initial, estimated nor an existing JSON file"),
+    (["--qbar-terms", "q"], "--qbar-terms: rows are comma-separated moment states out of p, r"),
 ])
 def test_user_mistakes_are_one_line_and_exit_2(recording, args, message):
     run = hapgs("identify", str(recording), *args)
@@ -160,3 +161,20 @@ def test_identify_method_fem_or_oe_and_the_amplitude_check_switch(recording):
     assert text.returncode == 0 and "filter error" in text.stdout and "process noise on beta" in text.stdout
     bad = hapgs("identify", str(recording), "--method", "ekf")
     assert bad.returncode == 2 and "invalid choice: 'ekf'" in bad.stderr
+
+
+def test_identify_with_the_yaw_rows_dynamic_pressure_terms(recording, tmp_path):
+    out = tmp_path / "qbar"
+    run = hapgs("identify", str(recording), "--free", "a_6_4,a_6_6,b_6_3", "--manoeuvres",
+                "ail-sine-left,rud-doublet-short-left", "--qbar-terms", "r", "--no-amplitude-check", "--json",
+                "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    doc = json.loads(run.stdout)
+    terms = ["b_6_4", "b_6_5", "b_6_6", "b_6_7", "b_6_8"]  # ṙ row, inputs 4-8: dV*beta ... dV*zeta
+    assert [p["name"] for p in doc["parameters"]] == ["a_6_4", "a_6_6", "b_6_3", *terms]
+    assert doc["converged"] is True
+    for p in doc["parameters"]:
+        assert p["start"] == (0.0 if p["name"] in terms else p["start"]) and p["std"] > 0
+    with open(out / "table.csv") as f:
+        derivative = {r["parameter"]: r["derivative"] for r in csv.DictReader(f)}
+    assert derivative["b_6_8"] == "∂r'/∂dV*zeta" and derivative["b_6_4"] == "∂r'/∂dV*beta"

@@ -3,8 +3,9 @@ turbulence, recorded to MCAP through the project's recorder, identified from the
 the filter-error method (the default) and checked for amplitude-dependent elements.
 
 Measured on the shared 2-core machine: about 30 s of flight (220 s simulated), 3 s to read the
-recording back, 10-35 s for the 20-element estimation and 20-40 s for the amplitude check,
-depending on the load (see docs/sysid.md for the numbers).
+recording back, 10-35 s for each 20-element estimation (the paper's structure, and with the yaw
+row's dynamic-pressure terms) and 20-40 s for each amplitude check, depending on the load (see
+docs/sysid.md for the numbers).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from sysid.flight import FIRST_FLIGHT_CARD
 from sysid.paper import initial_values
 from sysid.report import sitl_truth, table6_rows, write_table
 from sysid.reproduce import reproduce
+from sysid.structure import table6_names
 from telemetry.recording import Recording
 
 pytestmark = pytest.mark.timeout(600)
@@ -36,7 +38,7 @@ YAW_ROW = {"a_6_1", "a_6_2", "a_6_3", "a_6_4", "a_6_5", "a_6_6", "b_6_1", "b_6_2
 
 @pytest.fixture(scope="module")
 def reproduction(tmp_path_factory):
-    return reproduce(tmp_path_factory.mktemp("sec62"), variants=("paper",), seed=1, settle_s=5.0)
+    return reproduce(tmp_path_factory.mktemp("sec62"), variants=("paper", "qbar"), seed=1, settle_s=5.0)
 
 
 def test_the_card_was_flown_and_recorded(reproduction):
@@ -100,3 +102,24 @@ def test_the_quick_look_finds_every_card_manoeuvre_adequate(reproduction):
     verdicts = {v.manoeuvre_id: v for v in reproduction.verdicts}
     assert set(verdicts) == set(FIRST_FLIGHT_CARD)
     assert all(v.verdict == "adequate" for v in verdicts.values()), {k: v.reason for k, v in verdicts.items()}
+
+
+def test_the_yaw_rows_dynamic_pressure_terms_take_its_bias(reproduction):
+    """With (ΔV/V₀)·(β, p, r, ξ, ζ) in ṙ (sysid.qbar) the aileron's yaw coupling is no exception any
+    more, and the rudder term comes out at its physical value: the moment ∝ q̄ ∝ V², so 2 n_ζ."""
+    est = reproduction.estimates["qbar"]
+    assert est.converged, est.message
+    assert est.amplitude_checked and "b_5_1" in reproduction.checks["qbar"].flagged
+    truth = sitl_truth()
+    rows = {r["parameter"]: r for r in table6_rows(est, truth=truth)}
+    assert list(rows)[:20] == list(table6_names()) and len(rows) == 25
+    for name in AILERON_YAW:
+        assert abs(rows[name]["distance_sigma"]) < 3.0 or rows[name]["flag"] != "ok", rows[name]
+    # this flight is not bit-identical from run to run on a loaded machine; measured: a_6_6 −3.09σ and
+    # b_4_2 −3.04σ in one run, and over 10 seeds of the card 4 of 190 estimates beyond 3σ, none beyond 3.8σ
+    missed = {n: round(rows[n]["distance_sigma"], 2) for n in table6_names()
+              if abs(rows[n]["distance_sigma"]) >= 3.0 and rows[n]["flag"] == "ok"}
+    assert len(missed) <= 2 and all(abs(d) < 4.0 for d in missed.values()), missed
+    rudder_term = est.value("b_6_8")  # ∂ṙ/∂(ΔV/V₀·ζ)
+    assert rudder_term == pytest.approx(2 * truth["b_6_3"], rel=0.3), rudder_term
+    assert rows["b_6_8"]["derivative"] == "∂r'/∂dV*zeta" and rows["b_6_8"]["true_sitl"] is None
