@@ -342,6 +342,9 @@ class IdentificationCreate(_In):
         None, min_length=1, max_length=100, description="only these flown manoeuvres (default: all)")
     amplitude_check: bool = Field(True, description="check elements for amplitude dependence (about doubles the time)")
     level: Literal["cg", "sensor"] = Field("cg", description="c.g. quantities or the instruments' own data")
+    qbar_terms: list[Literal["p", "r"]] = Field(
+        [], max_length=2, description="moment rows that get the dynamic-pressure terms (ΔV/V₀)·(β, p, r, ξ, ζ) "
+                                      "as free pseudo-input elements: `r` (yaw), `p` (roll); default none")
 
 
 class IdentificationPublic(BaseModel):

@@ -90,9 +90,15 @@ def test_estimation_runs_in_the_background_once_per_flight_and_keeps_table_and_p
         listed = api.get(f"/flights/{flight_id}/identifications").json()
         assert [j["id"] for j in listed] == [job["id"]] and listed[0]["result"] is None
         # finished: a new request is a new job
-        second = api.post(f"/flights/{flight_id}/identification", json={**QUICK, "method": "oe"})
+        second = api.post(f"/flights/{flight_id}/identification", json={**QUICK, "method": "oe", "qbar_terms": ["r"]})
         assert second.status_code == 202 and second.json()["id"] != job["id"]
+        assert second.json()["options"]["qbar_terms"] == ["r"]
         events.wait(identification_done(second.json()["id"]), timeout_s=600, what="second estimation")
+        # with the yaw row's dynamic-pressure terms: five more elements, ṙ row, inputs 4-8 (dV*beta ... dV*zeta)
+        rows = api.get(f"/flights/{flight_id}/identification").json()["result"]["rows"]
+        terms = [f"b_6_{col}" for col in range(4, 9)]
+        assert [r["parameter"] for r in rows] == TEST_FREE + terms
+        assert rows[-1]["derivative"] == "∂r'/∂dV*zeta" and rows[-1]["paper_estimate"] is None
         audit = api.get("/audit", params={"action": "identification."}).json()
         assert [e["detail"]["identification_id"] for e in audit] == [second.json()["id"], job["id"]]
 
@@ -114,6 +120,8 @@ def test_refusals_name_the_reason(tmp_path, recording):
         assert r.status_code == 422 and r.json()["field"].startswith("body.free")
         r = api.post(f"/flights/{closed}/identification", json={"method": "fitlab"})
         assert r.status_code == 422 and r.json()["field"] == "body.method"
+        r = api.post(f"/flights/{closed}/identification", json={"qbar_terms": ["q"]})
+        assert r.status_code == 422 and "qbar_terms" in r.text, r.text
         r = api.post(f"/flights/{closed}/identification", json={"methd": "oe"})
         assert r.status_code == 422
         r = api.get(f"/flights/{closed}/identification")

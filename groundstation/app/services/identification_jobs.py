@@ -29,7 +29,7 @@ __all__ = ["verdict_job", "estimation_job", "DEFAULT_OPTIONS", "PLOT_NAMES"]
 
 #: What an estimation uses when the request leaves a field out (as ``hapgs identify``).
 DEFAULT_OPTIONS: dict[str, Any] = {"method": "fem", "free": ["table6"], "start": "linear", "manoeuvres": None,
-                                   "amplitude_check": True, "level": "cg"}
+                                   "amplitude_check": True, "level": "cg", "qbar_terms": []}
 #: The plot files an estimation may write (served by name, nothing else).
 PLOT_NAMES = ("fig11_longitudinal.png", "fig12_lateral.png")
 _POLL_S = 0.25
@@ -250,7 +250,8 @@ def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str) ->
     options : dict
         :data:`DEFAULT_OPTIONS` keys: ``method`` (``fem``/``oe``), ``free`` (element names or
         ``table6``), ``start`` (``linear``/``initial``/``estimated``), ``manoeuvres`` (ids or
-        None for all), ``amplitude_check`` (bool), ``level`` (``cg``/``sensor``).
+        None for all), ``amplitude_check`` (bool), ``level`` (``cg``/``sensor``), ``qbar_terms``
+        (moment rows, ``p``/``r``, that get the dynamic-pressure terms of :mod:`sysid.qbar`).
     out_dir : str
         Folder for ``table.csv``, ``table.md`` and the plots (created).
 
@@ -287,6 +288,13 @@ def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str) ->
         if not data:
             raise DataError("the recording holds no manoeuvres")
         timings["read"] = time.monotonic() - t0
+        if opts["qbar_terms"]:
+            from sysid.qbar import augment_manoeuvres, augment_structure, sitl_terms, term_names
+
+            terms = sitl_terms(rows=tuple(dict.fromkeys(opts["qbar_terms"])))
+            data = augment_manoeuvres(data, start, terms)
+            free = free + [n for n in term_names(start, terms) if n not in free]
+            start = augment_structure(start, terms)
         estimation = EstimationOptions(hold=SITL_HOLD, method=opts["method"])
         with threadpool_limits(1):  # one core for this worker: the service and the other worker keep theirs
             t0 = time.monotonic()
