@@ -40,7 +40,7 @@ from .data import ManoeuvreData
 from .errors import DataError, MissingChannelError, SysidError
 from .structure import ModelStructure
 
-__all__ = ["DynamicPressureTerms", "augment_structure", "augment_manoeuvres", "term_names", "sitl_terms",
+__all__ = ["DynamicPressureTerms", "augment_structure", "augment_manoeuvres", "term_names", "sitl_terms", "with_terms",
            "PREFIX", "DEFAULT_ROWS", "DEFAULT_FACTORS"]
 
 #: pseudo-input names are ``dV*<factor>``: (V_TAS − V_ref)/V_ref times the factor
@@ -175,3 +175,14 @@ def augment_manoeuvres(manoeuvres: Sequence[ManoeuvreData], structure: ModelStru
         out.append(ManoeuvreData(man.name, man.t_s, np.column_stack([man.u, *columns]), man.z, man.outputs,
                                  man.status, {**man.meta, "dynamic_pressure_terms": terms.input_names}))
     return out
+
+
+def with_terms(structure: ModelStructure, manoeuvres: Sequence[ManoeuvreData], free: Sequence[str],
+               terms: DynamicPressureTerms) -> tuple[ModelStructure, list[ManoeuvreData], list[str]]:
+    """The estimation problem with the terms: augmented model and data, ``free`` plus the new elements.
+
+    The new elements start at 0 (the model before the terms) and follow ``free`` in order.
+    """
+    data = augment_manoeuvres(manoeuvres, structure, terms)
+    names = list(free) + [n for n in term_names(structure, terms) if n not in free]
+    return augment_structure(structure, terms), data, names

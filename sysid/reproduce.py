@@ -28,7 +28,7 @@ from .amplitude import AmplitudeCheck, amplitude_check, apply_amplitude_check
 from .estimate import Estimate, EstimationOptions, estimate
 from .flight import FIRST_FLIGHT_CARD, SWEEP_ENTRIES, FlightReport, fly_card
 from .paper import initial_values
-from .qbar import augment_manoeuvres, augment_structure, sitl_terms, term_names
+from .qbar import sitl_terms, with_terms
 from .quicklook import Verdict, assess
 from .sources import load_manoeuvres
 from .structure import sitl_structure, table6_names
@@ -132,8 +132,7 @@ def reproduce(out_dir: str | Path, *, variants: Sequence[str] = ("paper",), seed
     for label, data in runs:
         model, free = start, list(names)
         if label == "qbar":
-            model, free = augment_structure(start, terms), free + list(term_names(start, terms))
-            data = augment_manoeuvres(data, start, terms)
+            model, data, free = with_terms(start, data, free, terms)
         say(f"estimating the 20 Table 6 elements ({method}): {label} ({len(data)} manoeuvres"
             + (f", {len(free) - len(names)} dynamic-pressure terms" if label == "qbar" else "") + ")")
         t0 = time.monotonic()

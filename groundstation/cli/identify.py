@@ -135,11 +135,9 @@ def _handle_identify(args: argparse.Namespace) -> int:
     if not data:
         raise DataError("no manoeuvres in the sources")
     if terms is not None:
-        from sysid.qbar import augment_manoeuvres, augment_structure, term_names
+        from sysid.qbar import with_terms
 
-        data = augment_manoeuvres(data, start, terms)
-        free = free + [n for n in term_names(start, terms) if n not in free]
-        start = augment_structure(start, terms)
+        start, data, free = with_terms(start, data, free, terms)
     options = EstimationOptions(hold=args.hold, method=args.method)
     est = estimate(start, data, free, options=options)
     if args.amplitude_check:

@@ -9,7 +9,7 @@ import pytest
 from sysid.data import ManoeuvreData
 from sysid.errors import DataError, MissingChannelError, SysidError
 from sysid.estimate import EstimationOptions, estimate
-from sysid.qbar import DynamicPressureTerms, augment_manoeuvres, augment_structure, sitl_terms, term_names
+from sysid.qbar import DynamicPressureTerms, augment_manoeuvres, augment_structure, sitl_terms, term_names, with_terms
 from sysid.structure import ModelStructure, sitl_structure
 
 V0, A_V, B_V, A_R, B_R = 10.0, -0.5, 10.0, -1.0, -0.4  # m/s, 1/s, m/s²/rad, 1/s, 1/s² per rad
@@ -83,6 +83,10 @@ def test_the_sitl_terms_name_the_yaw_row_and_keep_the_model():
     s = augment_structure(base, terms)
     assert s.input_names == base.input_names + ("dV*beta", "dV*p", "dV*r", "dV*xi", "dV*zeta")
     assert np.array_equal(s.A, base.A) and np.array_equal(s.B[:, :3], base.B) and not s.B[:, 3:].any()
+    data = _fly(kq_factor=2.0)
+    model, augmented, free = with_terms(_model(), data, ["b_2_2", "b_2_3"], DynamicPressureTerms(V0, ("r",), ("zeta",)))
+    assert free == ["b_2_2", "b_2_3"] and model.value("b_2_3") == 0.0  # named once, starting from the linear model
+    assert np.allclose(augmented[0].u[:, 2], (data[0].z[:, 0] - V0) / V0 * data[0].u[:, 1])
     assert term_names(base, sitl_terms(rows=("p", "r"))) == tuple(
         f"b_{row}_{col}" for row in (4, 6) for col in range(4, 9))
 

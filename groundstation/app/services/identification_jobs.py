@@ -289,12 +289,9 @@ def estimation_job(sources: list[str], options: dict[str, Any], out_dir: str) ->
             raise DataError("the recording holds no manoeuvres")
         timings["read"] = time.monotonic() - t0
         if opts["qbar_terms"]:
-            from sysid.qbar import augment_manoeuvres, augment_structure, sitl_terms, term_names
+            from sysid.qbar import sitl_terms, with_terms
 
-            terms = sitl_terms(rows=tuple(dict.fromkeys(opts["qbar_terms"])))
-            data = augment_manoeuvres(data, start, terms)
-            free = free + [n for n in term_names(start, terms) if n not in free]
-            start = augment_structure(start, terms)
+            start, data, free = with_terms(start, data, free, sitl_terms(rows=tuple(dict.fromkeys(opts["qbar_terms"]))))
         estimation = EstimationOptions(hold=SITL_HOLD, method=opts["method"])
         with threadpool_limits(1):  # one core for this worker: the service and the other worker keep theirs
             t0 = time.monotonic()
