@@ -249,10 +249,15 @@ def _set_free_response(link: Any, vehicle: Any, seconds: float) -> None:
     from protocol.mavlink import mavlink
 
     for _attempt in range(3):
-        link.send(mavlink.MAVLink_param_set_message(1, 1, b"HPG_FREE_S", float(seconds), mavlink.MAV_PARAM_TYPE_REAL32))
+        # listen before sending: the vehicle's I/O thread answers at once, and a wait started after
+        # the send missed that answer whenever the sender lost the CPU in between (under a CPU hog,
+        # all three attempts in a row)
+        with link.expect("PARAM_VALUE", condition=lambda m: m.param_id == "HPG_FREE_S"
+                         and abs(m.param_value - seconds) < 1e-6) as confirmed:
+            link.send(mavlink.MAVLink_param_set_message(1, 1, b"HPG_FREE_S", float(seconds),
+                                                        mavlink.MAV_PARAM_TYPE_REAL32))
         try:
-            link.wait_for("PARAM_VALUE", timeout_s=2.0,
-                          condition=lambda m: m.param_id == "HPG_FREE_S" and abs(m.param_value - seconds) < 1e-6)
+            confirmed.result(timeout_s=2.0)
             return
         except TimeoutError:
             continue
