@@ -323,9 +323,11 @@ class MavlinkLink:
         for _ in range(rounds):
             ts1 = time.time_ns()
             self._receiver.clocks.expect_reply(ts1)
-            self.send(mavlink.MAVLink_timesync_message(0, ts1))
+            # listening before the send, so an answer that beats this thread back is not missed
+            with self.expect("TIMESYNC", condition=lambda m, ts1=ts1: m.tc1 != 0 and m.ts1 == ts1) as answer:
+                self.send(mavlink.MAVLink_timesync_message(0, ts1))
             try:
-                self.wait_for("TIMESYNC", timeout_s=timeout_s, condition=lambda m, ts1=ts1: m.tc1 != 0 and m.ts1 == ts1)
+                answer.result(timeout_s=timeout_s)
                 answered += 1
             except LinkTimeout:
                 self._receiver.clocks.forget_request(ts1)

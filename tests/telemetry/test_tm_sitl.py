@@ -54,3 +54,38 @@ def test_sitl_channel_map_stream_and_recording(tmp_path, scheme):
         assert {"/eng/FHP", "/eng/STRUCT", "/eng/LOADS", "/mavlink/ATTITUDE", "/mavlink/raw"} <= topics
         struct_fields = next(d for _s, c, _m, d in reader.iter_decoded_messages(topics=["/eng/STRUCT"]))
         assert len(struct_fields.ListFields()) > 3
+
+
+def test_sync_clock_counts_answers_that_beat_the_wait():
+    """TIMESYNC against the SITL when every answer is decoded before the sender waits for it (what a
+    CPU hog does to the sending thread; forced here by a send that returns only after its answer)."""
+    import threading
+
+    vehicle = runner.SitlVehicle(model.FlexibleHapSim(dt_s=0.01, seed=0, turbulence=False), "tcpin:127.0.0.1:0")
+    vehicle.start()
+    host, port = vehicle.local_address
+    link = open_link(f"tcp:{host}:{port}")
+    try:
+        answers = threading.Semaphore(0)
+        asked: set[int] = set()
+        # an answer carries the request's ts1 (before its first tick the SITL's clock, and so tc1, is 0)
+        link.subscribe(lambda r: answers.release() if r.msg.ts1 in asked else None, types=("TIMESYNC",))
+        real_send = link.send
+        caller = threading.current_thread()
+
+        def sender_that_loses_the_cpu(msg):
+            # only sync_clock's own requests: the link's decoder thread also sends (it answers the
+            # vehicle's TIMESYNC requests), and must not wait for anything
+            ours = msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and threading.current_thread() is caller
+            if ours:
+                asked.add(msg.ts1)
+            real_send(msg)
+            if ours:
+                assert answers.acquire(timeout=30.0), "the SITL did not answer TIMESYNC"
+
+        link.send = sender_that_loses_the_cpu
+        offset = link.sync_clock(timeout_s=1.0)  # raised "no TIMESYNC answer" before
+        assert offset.method == "timesync"
+    finally:
+        link.close()
+        vehicle.close()
