@@ -195,9 +195,11 @@ class VehicleClient:
                 deadline = time.monotonic() + self.in_progress_limit_s
                 for attempt in range(retries + 1):
                     sent_t = time.monotonic()
-                    self._link.send(self._command_message(command, params, attempt))
+                    # recorded before the bytes leave: the ack is handled on the link's thread and,
+                    # when this one loses the CPU after the send, was logged before its command
                     self._emit("command_sent", command=name, command_id=command, params=params,
                                confirmation=attempt)
+                    self._link.send(self._command_message(command, params, attempt))
                     if self._wait_final(pending, timeout_s, deadline):
                         break
                 else:
