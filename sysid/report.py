@@ -41,7 +41,7 @@ def sitl_truth() -> dict[str, float]:
 
 
 def _derivative_label(structure, name: str) -> str:
-    """``∂ṙ/∂(dV*zeta)`` for an element outside Table 6 (B and D only: inputs have names)."""
+    """``∂r'/∂dV*zeta`` for an element outside Table 6 (B and D only: inputs have names)."""
     matrix, i, j = structure.locate(name)
     if matrix == "B":
         return f"∂{structure.state_names[i]}'/∂{structure.input_names[j]}"
