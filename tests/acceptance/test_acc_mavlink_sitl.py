@@ -171,9 +171,13 @@ def gcs(sitl):
 
 
 @pytest.fixture(scope="module")
-def ftp(sitl):
+def ftp_client(sitl):
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sitl}", source_system=255, source_component=190,
                                       dialect="common")
+    # mavftp reads only while an operation runs, and the vehicle streams ~780 datagrams/s to every
+    # peer: the kernel's default buffer is full after ~0.3 s of not reading, and then drops the FTP
+    # reply itself (mavftp does not resend a RemoveFile; it returns Fail once idle). See drain().
+    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     conn.mav.param_request_read_send(1, 1, b"HPG_VS", -1)
     settings = mavftp.MAVFTPSettings([
         ("debug", int, int(os.environ.get("ACC_FTP_DEBUG", "0"))), ("pkt_loss_tx", int, 0), ("pkt_loss_rx", int, 0),
@@ -184,6 +188,29 @@ def ftp(sitl):
     conn.close()
 
 
+def drain(client) -> None:
+    """Discard the telemetry that piled up while nobody read, so the next FTP reply has room.
+
+    One datagram is one whole frame (test_each_udp_datagram_is_exactly_one_frame), so dropping
+    datagrams unread cannot leave the parser in the middle of a frame."""
+    port = client.master.port
+    blocking = port.getblocking()
+    port.setblocking(False)
+    try:
+        while True:
+            port.recv(65536)
+    except BlockingIOError:
+        pass
+    finally:
+        port.setblocking(blocking)
+
+
+@pytest.fixture
+def ftp(ftp_client):
+    drain(ftp_client)
+    return ftp_client
+
+
 def ftp_put(client, data: bytes, remote: str) -> None:
     # pymavlink 2.4.50 mavftp's idle task may send the first WriteFile requests before the
     # CreateFile ACK arrives, on the session number it guessed (ArduPilot adopts the client's
@@ -191,6 +218,7 @@ def ftp_put(client, data: bytes, remote: str) -> None:
     # session, 0 here since every earlier transfer terminated its session, so guess 0. A client
     # quirk, not a product finding (see docs/acceptance.md, notes).
     client.session = 0
+    drain(client)
     done = client.cmd_put(["local", remote], fh=io.BytesIO(data))
     assert done.error_code == mavftp.FtpError.Success, done.error_code
     reply = client.process_ftp_reply("CreateFile", timeout=15)
@@ -199,6 +227,7 @@ def ftp_put(client, data: bytes, remote: str) -> None:
 
 def ftp_get(client, remote: str) -> bytes:
     got: dict[str, bytes] = {}
+    drain(client)
     started = client.cmd_get([remote], callback=lambda fh: got.setdefault("data", fh.read()))
     assert started.error_code == mavftp.FtpError.Success
     reply = client.process_ftp_reply("OpenFileRO", timeout=15)
