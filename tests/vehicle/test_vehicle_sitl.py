@@ -11,7 +11,7 @@ import pytest
 
 from groundstation.envelope import EnvelopeMonitor, EnvelopeRules
 from groundstation.vehicle import (
-    CMD_ABORT, CommandRefused, LinkLost, VehicleClient, VehicleError, failed_checks, ftp_crc32_variants,
+    CMD_ABORT, CMD_START, CommandRefused, LinkLost, VehicleClient, VehicleError, failed_checks, ftp_crc32_variants,
     prestart_checks,
 )
 from groundstation.cli.vehicle import load_approved_table
@@ -68,6 +68,31 @@ def test_upload_verify_arm_start_complete(gcs_link):
         assert audit.names(command=command)[:2] == ["command_sent", "command_ack"], command
     acks = [f for e, f in audit.events if e == "command_ack"]
     assert [a["result_name"] for a in acks] == ["MAV_RESULT_ACCEPTED"] * 3
+
+
+def test_command_sent_is_logged_before_its_ack_even_when_the_ack_beats_the_sender(gcs_link):
+    audit = AuditLog()
+    with VehicleClient(gcs_link, audit=audit) as client:
+        acks = threading.Semaphore(0)
+        # subscribed after the client, so the client's own ack handler (which logs command_ack)
+        # has run by the time this one releases the sender
+        gcs_link.subscribe(lambda r: acks.release() if r.msg.command == CMD_START else None,
+                           types=("COMMAND_ACK",))
+        real_send = gcs_link.send
+
+        def sender_that_loses_the_cpu(msg):
+            # what the CPU hog did: the ack was decoded and logged on the link's thread before the
+            # sending thread ran again (timing alone cannot produce it on demand)
+            real_send(msg)
+            assert acks.acquire(timeout=30.0), "the SITL did not answer START"
+
+        gcs_link.send = sender_that_loses_the_cpu
+        try:
+            with pytest.raises(CommandRefused):
+                client.start()  # IDLE: refused, but acked all the same
+        finally:
+            gcs_link.send = real_send
+    assert audit.names(command="START") == ["command_sent", "command_ack"]
 
 
 def test_refusals_name_the_reason(gcs_link):
