@@ -325,7 +325,8 @@ class VehicleCore:
 
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
-            self.reply(mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+            # tc1 == 0 is what marks a request: at boot (clock 0) answer with 1 ns, not with 0
+            self.reply(mavlink.MAVLink_timesync_message(max(1, int(self.t_s * 1e9)), msg.ts1))
 
     def _param_value(self, name: str, *, reply: bool) -> None:
         msg = mavlink.MAVLink_param_value_message(

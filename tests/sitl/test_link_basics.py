@@ -119,6 +119,16 @@ def test_timesync_answers_with_vehicle_time(vehicle_factory, gcs_factory):
     assert reply.tc1 == pytest.approx(0.5e9, abs=2e7)
 
 
+def test_timesync_before_the_first_tick_is_still_an_answer(vehicle_factory, gcs_factory):
+    # tc1 == 0 marks a TIMESYNC *request* (MAVLink's time-sync protocol): an answer of 0 at boot
+    # would make a ground station answer back instead of counting it
+    vehicle = vehicle_factory(lockstep=True)
+    gcs = gcs_factory(vehicle)
+    gcs.send(mavlink.MAVLink_timesync_message(0, 987654321))
+    reply = gcs.wait_for("TIMESYNC", lambda m: m.ts1 == 987654321)
+    assert 0 < reply.tc1 < 1e6  # the vehicle's clock, still at boot
+
+
 def test_parameter_protocol(vehicle_factory, gcs_factory):
     vehicle = vehicle_factory(lockstep=True)
     gcs = gcs_factory(vehicle)

@@ -68,7 +68,7 @@ def test_sync_clock_counts_answers_that_beat_the_wait():
     try:
         answers = threading.Semaphore(0)
         asked: set[int] = set()
-        # an answer carries the request's ts1 (before its first tick the SITL's clock, and so tc1, is 0)
+        # an answer carries the request's ts1
         link.subscribe(lambda r: answers.release() if r.msg.ts1 in asked else None, types=("TIMESYNC",))
         real_send = link.send
         caller = threading.current_thread()
