@@ -292,7 +292,8 @@ def test_the_service_flies_a_card_on_arduplane_and_the_recording_reads_back(serv
     assert meta["aircraft"]["name"] == "arduplane-sitl"
     assert events.count("manoeuvre.start") == len(CARD) + len(retried)
     assert events.count("manoeuvre.end") == len(CARD) - 1
-    assert "manoeuvre.abort" in events and events.count("upload.done") == len(CARD)
+    # an entry flown again after a telemetry-loss abort was uploaded again (seen under the CPU hog)
+    assert "manoeuvre.abort" in events and events.count("upload.done") == len(CARD) + len(retried)
     for channel in ("servo.stabiliser", "servo.aileron", "servo.rudder", "hud.v_tas", "imu1.az"):
         assert channel in series, sorted(series)
     assert not [name for name in series if name.startswith(("fhp.", "air.", "surf.", "loads."))]
