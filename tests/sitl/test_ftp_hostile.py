@@ -195,6 +195,7 @@ def test_answers_go_to_the_requester_only(two_peers):
     # and so does telemetry
     vehicle.run_for(0.1)
     bystander.barrier()
+    asker.barrier()  # each peer's own barrier: the CI run counted the asker's before its last datagrams arrived
     assert bystander.count("ATTITUDE") >= 5 and asker.count("ATTITUDE") >= 5
 
 
