@@ -162,9 +162,11 @@ class SafetyCore:
     def _report_abort(self, abort_id: int, handle: Any, actor: str) -> None:
         acked = handle.wait(self.config.abort_timeout_s + 1.0)
         latency = handle.ack_latency_s
-        self._emit(("abort_done", abort_id, acked, handle.sends, None if latency is None else latency * 1e3))
+        # recorded before the service hears of it (as _player_edge does): the service's next step
+        # may be closing the flight, and with it the recording
         self._event("warning", "manoeuvre.abort", "abort command", actor=actor, acked=acked, sends=handle.sends,
                     manoeuvre_id=self._loaded_manoeuvre_id)
+        self._emit(("abort_done", abort_id, acked, handle.sends, None if latency is None else latency * 1e3))
 
     def _on_envelope_abort(self, status: Any) -> None:
         # receive thread: the abort leaves first, the report follows
@@ -178,9 +180,11 @@ class SafetyCore:
         if trigger is not None:
             data["trigger"] = {"type": trigger.msg.get_type(), "recv_ns": trigger.recv_time_ns,
                                "vehicle_time_ns": trigger.vehicle_time_ns}
-        self._emit(("envelope_abort", data))
+        # recorded before the service hears of it: it marks the run aborted at once, and a flight
+        # closed right after stops the recording (seen: the envelope.abort event missing from it)
         self._event("error", "envelope.abort", status.abort_reason or "envelope",
                     **{f"margin_{k}": float(v) for k, v in status.margins.items() if isinstance(v, (int, float))})
+        self._emit(("envelope_abort", data))
 
     # -- commands (the command thread of the safety process) ----------------------------------
     def upload(self, table: bytes, content_hash: str, actor: str) -> dict[str, Any]:
