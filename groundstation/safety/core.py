@@ -137,6 +137,12 @@ class SafetyCore:
         self._player_lock = threading.Lock()
         self._loaded_manoeuvre_id: str | None = None
         self._abort_seq = 0
+        # an abort's outcome (the player's terminal edge, the abort command's report) is waited
+        # for, bounded, before a recording is closed: a flight closed right after an abort
+        # would otherwise lose the vehicle's answer to it
+        self._outcome = threading.Condition(threading.RLock())  # _player_edge may run inside its wait
+        self._abort_answered_seq = 0  # _abort_seq when the player last reported a terminal edge
+        self._abort_reports_open = 0
         self._closed = False
         self._closing = threading.Event()
         self._unsubscribe_named = self.vehicle.subscribe(self._on_named, types=("NAMED_VALUE_INT", "DEBUG_FLOAT_ARRAY"))
@@ -156,6 +162,8 @@ class SafetyCore:
         self._abort_seq += 1
         self.monitor.disarm()
         self._emit(("abort_sent", abort_id, handle.first_send_ns))
+        with self._outcome:
+            self._abort_reports_open += 1
         threading.Thread(target=self._report_abort, args=(abort_id, handle, actor), name="abort-report",
                          daemon=True).start()
 
@@ -166,6 +174,9 @@ class SafetyCore:
         # may be closing the flight, and with it the recording
         self._event("warning", "manoeuvre.abort", "abort command", actor=actor, acked=acked, sends=handle.sends,
                     manoeuvre_id=self._loaded_manoeuvre_id)
+        with self._outcome:
+            self._abort_reports_open -= 1
+            self._outcome.notify_all()
         self._emit(("abort_done", abort_id, acked, handle.sends, None if latency is None else latency * 1e3))
 
     def _on_envelope_abort(self, status: Any) -> None:
@@ -301,7 +312,26 @@ class SafetyCore:
             self._recorder = recorder
 
     def stop_recording(self) -> dict[str, Any]:
-        """Finish the file; its stats (``messages``, ``events``, ``error``, ``dropped``, ``path``)."""
+        """Finish the file; its stats (``messages``, ``events``, ``error``, ``dropped``, ``path``).
+
+        After an abort the vehicle has not answered yet (its player still ARMED or RUNNING, or
+        the abort command's report still waiting for its ack), the file is finished only once
+        the answer is recorded, or after ``abort_timeout_s`` + 1 s; then the recording says so
+        with a ``recording.abort_unconfirmed`` event.
+        """
+        bound_s = self.config.abort_timeout_s + 1.0
+        with self._outcome:
+            if self._abort_outcome_pending():
+                log.info("recording: waiting up to %.1f s for the vehicle's answer to the abort", bound_s)
+                started = time.monotonic()
+                while self._abort_outcome_pending() and time.monotonic() - started < bound_s:
+                    self._outcome.wait(0.05)
+                    self._flush_player_edge()  # status() would, but this is the thread that calls it
+                if self._abort_outcome_pending():
+                    self._event("warning", "recording.abort_unconfirmed",
+                                "recording closed before the vehicle confirmed the abort",
+                                waited_s=round(time.monotonic() - started, 3), player_state=self.player_state,
+                                abort_reports_open=self._abort_reports_open)
         with self._recorder_lock:
             recorder, self._recorder = self._recorder, None
         if recorder is None:
@@ -310,6 +340,16 @@ class SafetyCore:
         stats = recorder.stats()
         return {"messages": stats.raw_frames, "events": stats.events, "error": stats.error,
                 "dropped": stats.dropped, "path": str(recorder.path)}
+
+    def _abort_outcome_pending(self) -> bool:
+        # caller holds self._outcome
+        if self._abort_reports_open:
+            return True
+        if self._abort_seq == self._abort_answered_seq:
+            return False
+        with self._player_lock:
+            edge_waiting = self._pending_player is not None  # a terminal edge waiting for its PLY_ABRT
+        return edge_waiting or self.player_state in ("ARMED", "RUNNING")
 
     def log_event(self, level: str, name: str, text: str, fields: dict[str, Any] | None = None) -> None:
         """Record a ground-station event on the recording's ``/events``."""
@@ -440,6 +480,9 @@ class SafetyCore:
             self._event("info" if name == "COMPLETED" else "warning",
                         "manoeuvre.end" if name == "COMPLETED" else "manoeuvre.abort", name, abort_code=code,
                         manoeuvre_id=self._loaded_manoeuvre_id)
+            with self._outcome:
+                self._abort_answered_seq = self._abort_seq
+                self._outcome.notify_all()
         self._emit(("player", name, code))
 
     def _on_alert(self, alert: Any, status: Any) -> None:
