@@ -1,12 +1,15 @@
 """The service's envelope watch aborts a manoeuvre on ArduPilot's standard messages (real ArduPlane SITL).
 
 ``hapgs serve --aircraft arduplane-sitl --envelope-rules FILE`` with the profile's rules but a
-raised n_z minimum (0.8 instead of 0.2; docs/envelope.md names): steady CRUISE sits at n_z
+lowered n_z maximum (1.2 instead of 2.2; docs/envelope.md names): steady CRUISE sits at n_z
 0.97 .. 1.06 (SCALED_IMU), so every pre-start check passes, and the approved stab-doublet-up
-(1 deg, first up) pulls n_z down to ~0.6 in its second half. The watch, fed by SCALED_IMU
-through the profile's telemetry sources, sends ABORT from the safety process; the run ends
-``aborted`` with the envelope's reason, the player hands the surfaces back (PLY_STATE ABORTED),
-and the recording holds the ``envelope.abort`` event.
+(1 deg, first up) pulls n_z up to ~1.33 in its first half, crossing 1.2 about 0.25 s after the
+start. (The test used to raise the minimum to 0.8 instead, but n_z falls through 0.8 only
+~0.80 s after the start, 45 ms before the 0.85 s table ends: under a CPU hog the table once
+completed before the crossing reached the watch.) The watch, fed by SCALED_IMU through the
+profile's telemetry sources, sends ABORT from the safety process; the run ends ``aborted``
+with the envelope's reason, the player hands the surfaces back (PLY_STATE ABORTED), and the
+recording holds the ``envelope.abort`` event.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ def strict_service(airborne, ardupilot_sitl, tmp_path_factory):
     with configured_player(airborne, ardupilot_sitl.serial2_connection, PROFILE):
         data = tmp_path_factory.mktemp("serve-arduplane-strict")
         rules = data / "rules.json"
-        rules.write_text(json.dumps({"nz_min": 0.8}))
+        rules.write_text(json.dumps({"nz_max": 1.2}))
         token = make_token(data, "dana")
         serve = Serve(["--mavlink", ardupilot_sitl.serial2_connection, "--aircraft", PROFILE.name,
                        "--data", str(data), "--envelope-rules", str(rules)])
@@ -45,7 +48,7 @@ def strict_service(airborne, ardupilot_sitl, tmp_path_factory):
 def test_the_envelope_watch_aborts_on_scaled_imu_through_the_service(strict_service, airborne, tmp_path):
     _, api = strict_service
     aircraft = api.ok("GET", "/aircraft")
-    assert aircraft["envelope"]["nz_min"] == 0.8 and aircraft["envelope"]["v_o_min_m_s"] == 18.0
+    assert aircraft["envelope"]["nz_max"] == 1.2 and aircraft["envelope"]["v_o_min_m_s"] == 18.0
     flight = api.ok("POST", "/flights", json={"name": "envelope", "notes": "", "metadata": {}})
     airborne.wait_steady(timeout_s=120)
     run = api.ok("POST", "/runs", json={"manoeuvre_id": "stab-doublet-up"})
@@ -77,5 +80,5 @@ def test_the_envelope_watch_aborts_on_scaled_imu_through_the_service(strict_serv
         manoeuvres = recording.manoeuvres()
     assert "envelope.abort" in names and "manoeuvre.abort" in names, names
     assert [m.status for m in manoeuvres] == ["aborted"], manoeuvres
-    # aborted inside the table's 0.85 s: the doublet's second half, where n_z falls below 0.8
+    # aborted inside the table's 0.85 s (n_z rises through 1.2 in the doublet's first half)
     assert manoeuvres[0].duration_s < 0.85, manoeuvres[0].duration_s
