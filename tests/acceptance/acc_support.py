@@ -7,6 +7,8 @@ process through plain pymavlink, exactly as README.md and docs/*.md describe the
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 import re
 import shutil
@@ -78,6 +80,10 @@ class Background:
             # stop() closes the pipe after its join timeout while a child of the process (the
             # safety or recorder process, same session) may still hold the write end open
             pass
+        # the reader closes its own end: when a child outlived stop()'s join, the pipe was left
+        # open, and the unclosed file surfaced as a ResourceWarning in whatever test ran later
+        with contextlib.suppress(OSError, ValueError):
+            self.proc.stdout.close()
         with self._cv:
             self._cv.notify_all()
 

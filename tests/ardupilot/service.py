@@ -66,10 +66,17 @@ class Serve:
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._cv:
-                self.lines.append(line.rstrip("\n"))
-                self._cv.notify_all()
+        try:
+            for line in self.proc.stdout:
+                with self._cv:
+                    self.lines.append(line.rstrip("\n"))
+                    self._cv.notify_all()
+        except (ValueError, OSError):
+            pass  # stop() closed the pipe
+        # the reader closes its own end (a child that outlived stop()'s join kept it open, and
+        # the unclosed file would surface as a ResourceWarning in a later test)
+        with contextlib.suppress(OSError, ValueError):
+            self.proc.stdout.close()
         with self._cv:
             self._cv.notify_all()
 
