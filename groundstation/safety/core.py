@@ -326,7 +326,8 @@ class SafetyCore:
                 started = time.monotonic()
                 while self._abort_outcome_pending() and time.monotonic() - started < bound_s:
                     self._outcome.wait(0.05)
-                    self._flush_player_edge()  # status() would, but this is the thread that calls it
+                    # the status loop reports an edge whose PLY_ABRT never came, but not while the core closes
+                    self._flush_player_edge()
                 if self._abort_outcome_pending():
                     self._event("warning", "recording.abort_unconfirmed",
                                 "recording closed before the vehicle confirmed the abort",
@@ -348,7 +349,7 @@ class SafetyCore:
         if self._abort_seq == self._abort_answered_seq:
             return False
         with self._player_lock:
-            edge_waiting = self._pending_player is not None  # a terminal edge waiting for its PLY_ABRT
+            edge_waiting = self._pending_player is not None  # an edge waiting for its PLY_ABRT
         return edge_waiting or self.player_state in ("ARMED", "RUNNING")
 
     def log_event(self, level: str, name: str, text: str, fields: dict[str, Any] | None = None) -> None:

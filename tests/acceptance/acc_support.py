@@ -8,7 +8,6 @@ process through plain pymavlink, exactly as README.md and docs/*.md describe the
 from __future__ import annotations
 
 import contextlib
-
 import os
 import re
 import shutil

@@ -66,13 +66,10 @@ class Serve:
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
-        try:
-            for line in self.proc.stdout:
-                with self._cv:
-                    self.lines.append(line.rstrip("\n"))
-                    self._cv.notify_all()
-        except (ValueError, OSError):
-            pass  # stop() closed the pipe
+        for line in self.proc.stdout:
+            with self._cv:
+                self.lines.append(line.rstrip("\n"))
+                self._cv.notify_all()
         # the reader closes its own end (a child that outlived stop()'s join kept it open, and
         # the unclosed file would surface as a ResourceWarning in a later test)
         with contextlib.suppress(OSError, ValueError):
